@@ -1,0 +1,397 @@
+"""Boolean task algebra over the 18 PickUpObj goals.
+
+An expression is built from the 9 primitives (``pickup_<type>``, ``pickup_<colour>``) with
+``and``, ``or``, ``not`` and parentheses. Its meaning is the set of goals (object kinds) it
+accepts; two expressions are equivalent when they accept the same goals, which is the
+paper's "perfect feedback". This module also words any task as a mission in BabyAI's style
+and reads such missions back.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from functools import lru_cache
+
+import lark
+
+# The paper's attribute order. One source of truth for goals, primitives and value functions.
+TYPES: tuple[str, ...] = ("box", "ball", "key")
+COLORS: tuple[str, ...] = ("red", "blue", "green", "grey", "purple", "yellow")
+GOALS: tuple[tuple[str, str], ...] = tuple((c, t) for c in COLORS for t in TYPES)
+"""The 18 goals: goal ``g`` is picking up an object of kind ``GOALS[g] = (colour, type)``."""
+NUM_GOALS = len(GOALS)
+PRIMITIVES: tuple[str, ...] = tuple(f"pickup_{word}" for word in TYPES + COLORS)
+VALUE_FUNCTIONS: tuple[str, ...] = PRIMITIVES + ("MAX", "MIN")
+"""The 11 learned value functions: 9 primitives plus the MAX and MIN tasks negation needs."""
+ALL_GOALS_MASK = (1 << NUM_GOALS) - 1
+
+
+def goal_index(color: str, type_: str) -> int:
+    return GOALS.index((color, type_))
+
+
+def goal_name(g: int) -> str:
+    return " ".join(GOALS[g])
+
+
+class AlgebraError(ValueError):
+    """Malformed expression or mission; the message says where."""
+
+
+class UnsatisfiableTask(AlgebraError):
+    """An expression that no object satisfies (for example ``pickup_red and pickup_blue``)."""
+
+
+# --- expressions -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Prim:
+    name: str
+
+    def __str__(self) -> str:
+        return to_text(self)
+
+
+@dataclass(frozen=True)
+class Not:
+    arg: Expr
+
+    def __str__(self) -> str:
+        return to_text(self)
+
+
+@dataclass(frozen=True)
+class And:
+    left: Expr
+    right: Expr
+
+    def __str__(self) -> str:
+        return to_text(self)
+
+
+@dataclass(frozen=True)
+class Or:
+    left: Expr
+    right: Expr
+
+    def __str__(self) -> str:
+        return to_text(self)
+
+
+Expr = Prim | Not | And | Or
+
+_EXPRESSION_GRAMMAR = r"""
+?start: disj
+?disj: disj _OR conj -> or_
+     | conj
+?conj: conj _AND neg -> and_
+     | neg
+?neg: _NOT neg -> not_
+    | atom
+?atom: NAME -> prim
+     | "(" disj ")"
+_OR.2: /or\b/i
+_AND.2: /and\b/i
+_NOT.2: /not\b/i
+NAME: /[A-Za-z_][A-Za-z0-9_]*/
+%ignore /\s+/
+"""
+
+_READABLE = {"NAME": "a primitive", "_NOT": "'not'", "LPAR": "'('", "RPAR": "')'",
+             "_AND": "'and'", "_OR": "'or'", "$END": "end of text"}
+
+
+class _ToExpr(lark.Transformer):
+    def prim(self, items):
+        name = items[0].lower()
+        if name in ("and", "or", "not"):
+            raise AlgebraError(f"unexpected {str(items[0])!r} at column {items[0].column}; "
+                               "expected '(' or 'not' or a primitive")
+        if name not in PRIMITIVES:
+            raise AlgebraError(f"unknown primitive {str(items[0])!r} at column {items[0].column}; "
+                               f"known: {', '.join(PRIMITIVES)}")
+        return Prim(name)
+
+    def not_(self, items):
+        return Not(items[0])
+
+    def and_(self, items):
+        return And(items[0], items[1])
+
+    def or_(self, items):
+        return Or(items[0], items[1])
+
+
+_expression_parser = lark.Lark(_EXPRESSION_GRAMMAR, parser="lalr")
+
+
+def _expected(error: lark.exceptions.UnexpectedInput) -> str:
+    names = sorted({_READABLE.get(name, name) for name in getattr(error, "expected", ()) or ()})
+    return f"; expected {' or '.join(names)}" if names else ""
+
+
+@lru_cache(maxsize=4096)
+def parse(text: str) -> Expr:
+    """Parse an expression such as ``pickup_red and not pickup_ball``.
+
+    Raises AlgebraError with the column of the problem.
+    """
+    if not isinstance(text, str):
+        raise AlgebraError(f"expression must be text, not {type(text).__name__}")
+    if not text.strip():
+        raise AlgebraError("empty expression")
+    try:
+        tree = _expression_parser.parse(text)
+        return _ToExpr().transform(tree)
+    except lark.exceptions.VisitError as error:
+        raise error.orig_exc from None
+    except lark.exceptions.UnexpectedCharacters as error:
+        raise AlgebraError(f"unexpected character {text[error.pos_in_stream]!r} at column "
+                           f"{error.column}{_expected(error)}") from None
+    except lark.exceptions.UnexpectedEOF as error:
+        raise AlgebraError(f"expression ends too early{_expected(error)}") from None
+    except lark.exceptions.UnexpectedToken as error:
+        if error.token.type == "$END":
+            raise AlgebraError(f"expression ends too early{_expected(error)}") from None
+        raise AlgebraError(f"unexpected {str(error.token)!r} at column {error.column}"
+                           f"{_expected(error)}") from None
+
+
+def as_expr(task: str | Expr) -> Expr:
+    return parse(task) if isinstance(task, str) else task
+
+
+def to_text(expr: Expr) -> str:
+    """Canonical text: single spaces, fewest parentheses, and/or chains flattened."""
+    match expr:
+        case Prim(name):
+            return name
+        case Not(arg):
+            inner = to_text(arg)
+            return f"not ({inner})" if isinstance(arg, (And, Or)) else f"not {inner}"
+        case And(left, right):
+            return " and ".join(f"({to_text(e)})" if isinstance(e, Or) else to_text(e)
+                                for e in (left, right))
+        case Or(left, right):
+            return f"{to_text(left)} or {to_text(right)}"
+    raise TypeError(f"not an expression: {expr!r}")
+
+
+def canonical(task: str | Expr) -> str:
+    return to_text(as_expr(task))
+
+
+def conjunction(*exprs: Expr) -> Expr:
+    return _fold(And, exprs)
+
+
+def disjunction(*exprs: Expr) -> Expr:
+    return _fold(Or, exprs)
+
+
+def _fold(op, exprs):
+    result = exprs[0]
+    for e in exprs[1:]:
+        result = op(result, e)
+    return result
+
+
+# --- semantics: sets of goals as 18-bit masks --------------------------------------------
+
+
+def _attribute_mask(word: str) -> int:
+    return sum(1 << g for g, kind in enumerate(GOALS) if word in kind)
+
+
+PRIMITIVE_MASKS: dict[str, int] = {f"pickup_{w}": _attribute_mask(w) for w in TYPES + COLORS}
+
+
+def goal_mask(task: str | Expr) -> int:
+    """The goals an expression accepts, as a bit mask (bit g for goal g)."""
+    match as_expr(task):
+        case Prim(name):
+            return PRIMITIVE_MASKS[name]
+        case Not(arg):
+            return ALL_GOALS_MASK & ~goal_mask(arg)
+        case And(left, right):
+            return goal_mask(left) & goal_mask(right)
+        case Or(left, right):
+            return goal_mask(left) | goal_mask(right)
+    raise TypeError(f"not an expression: {task!r}")
+
+
+def goal_indices(task: str | Expr) -> tuple[int, ...]:
+    mask = goal_mask(task)
+    return tuple(g for g in range(NUM_GOALS) if mask >> g & 1)
+
+
+def equivalent(a: str | Expr, b: str | Expr) -> bool:
+    """Equal goal sets: every object has exactly one colour and one type, so this is coarser
+    than propositional equivalence (``pickup_red and not pickup_ball and not pickup_key`` is
+    ``pickup_red and pickup_box``)."""
+    return goal_mask(a) == goal_mask(b)
+
+
+# --- task sets ---------------------------------------------------------------------------
+
+CONJUNCTIONS: tuple[str, ...] = tuple(f"pickup_{c} and pickup_{t}" for c in COLORS for t in TYPES)
+"""The paper's 18 tasks, one per goal, in GOALS order."""
+EXTENDED: tuple[str, ...] = (
+    "pickup_ball and not pickup_red",
+    "pickup_key and (pickup_red or pickup_blue)",
+    "pickup_box and not (pickup_grey or pickup_yellow)",
+    "pickup_purple and not pickup_key",
+    "not pickup_box",
+    "not (pickup_red or pickup_key)",
+    "pickup_green or pickup_yellow",
+    "pickup_yellow or pickup_ball",
+    "pickup_red and pickup_ball or pickup_blue and pickup_key",
+    "(pickup_grey or pickup_purple) and not pickup_ball",
+)
+"""Tasks beyond the paper's conjunctive language: disjunction and negation."""
+TASK_SETS: dict[str, tuple[str, ...]] = {
+    "primitives": PRIMITIVES,
+    "conjunctions": CONJUNCTIONS,
+    "extended": EXTENDED,
+    "all": PRIMITIVES + CONJUNCTIONS + EXTENDED,
+}
+
+
+# --- missions ----------------------------------------------------------------------------
+# A goal set is worded as a union of noun phrases, each a product "colours x types" (a
+# rectangle in the 6 x 3 table of kinds): "a red or blue key", "a ball that is not red".
+
+
+@dataclass(frozen=True)
+class Phrase:
+    colors: tuple[str, ...]
+    types: tuple[str, ...]
+
+    def mask(self) -> int:
+        return sum(1 << goal_index(c, t) for c in self.colors for t in self.types)
+
+    def expr(self) -> Expr:
+        parts = []
+        if len(self.colors) < len(COLORS):
+            if len(self.colors) >= 4:  # worded by exclusion, so expressed by exclusion
+                missing = [c for c in COLORS if c not in self.colors]
+                parts.append(Not(disjunction(*(Prim(f"pickup_{c}") for c in missing))))
+            else:
+                parts.append(disjunction(*(Prim(f"pickup_{c}") for c in self.colors)))
+        if len(self.types) < len(TYPES):
+            parts.append(disjunction(*(Prim(f"pickup_{t}") for t in self.types)))
+        if not parts:  # every kind
+            return disjunction(*(Prim(f"pickup_{t}") for t in TYPES))
+        # "a ball that is not red" reads as "ball and not red": type first when negated
+        return conjunction(*(parts[::-1] if len(self.colors) >= 4 else parts))
+
+    def words(self, article: str) -> str:
+        nouns = " or ".join(self.types) if len(self.types) < len(TYPES) else "object"
+        negation = ""
+        adjectives = ""
+        if 4 <= len(self.colors) < len(COLORS):
+            missing = [c for c in COLORS if c not in self.colors]
+            negation = (f" that is not {missing[0]}" if len(missing) == 1
+                        else f" that is neither {missing[0]} nor {missing[1]}")
+        elif len(self.colors) < 4:
+            *head, last = self.colors
+            adjectives = f"{', '.join(head)} or {last} " if head else f"{last} "
+        if article == "a" and not adjectives and nouns.startswith("object"):
+            article = "an"
+        return f"{article} {adjectives}{nouns}{negation}"
+
+
+def phrases(task: str | Expr) -> tuple[Phrase, ...]:
+    """Fewest noun phrases whose union is the task's goal set."""
+    return _cover(goal_mask(task))
+
+
+@lru_cache(maxsize=4096)
+def _cover(mask: int) -> tuple[Phrase, ...]:
+    if mask == 0:
+        raise UnsatisfiableTask("the expression accepts no object")
+    # The maximal rectangles: for each set of types, every colour that has all of them.
+    candidates = []
+    for r in range(len(TYPES), 0, -1):
+        for types in itertools.combinations(TYPES, r):
+            colors = tuple(c for c in COLORS if all(mask >> goal_index(c, t) & 1 for t in types))
+            if colors:
+                candidates.append(Phrase(colors, types))
+    for size in range(1, len(candidates) + 1):
+        for chosen in itertools.combinations(candidates, size):
+            union = 0
+            for p in chosen:
+                union |= p.mask()
+            if union == mask:
+                return chosen
+    raise AssertionError("unreachable: the maximal rectangles cover the set")
+
+
+def normal_form(task: str | Expr) -> Expr:
+    """The simplest expression equivalent to the task: a disjunction of its phrases."""
+    return disjunction(*(p.expr() for p in phrases(task)))
+
+
+def describe(task: str | Expr, room_goals: list[int] | tuple[int, ...] | None = None) -> str:
+    """Word a task as a mission. With the goals of the room's objects, the article is chosen as
+    BabyAI does: "the" when exactly one object in the room fits the phrase, else "a"."""
+    words = []
+    for p in phrases(task):
+        article = "a"
+        if room_goals is not None:
+            m = p.mask()
+            article = "the" if sum(m >> g & 1 for g in room_goals) == 1 else "a"
+        words.append(p.words(article))
+    return "pick up " + " or ".join(words)
+
+
+_MISSION_GRAMMAR = rf"""
+start: "pick" "up" phrase ("or" phrase)*
+phrase: ARTICLE colors? nouns negation?
+colors: COLOR ("," COLOR)* "or" COLOR | COLOR
+nouns: TYPE ("or" TYPE)* | "object"
+negation: "that" "is" "not" COLOR | "that" "is" "neither" COLOR "nor" COLOR
+ARTICLE: "a" | "an" | "the"
+COLOR: {" | ".join(f'"{c}"' for c in COLORS)}
+TYPE: {" | ".join(f'"{t}"' for t in TYPES)}
+%ignore /\s+/
+"""
+_mission_parser = lark.Lark(_MISSION_GRAMMAR, parser="earley")
+_MISSION_WORDS = frozenset(("pick", "up", "or", ",", "a", "an", "the", "object", "that", "is",
+                            "not", "neither", "nor") + COLORS + TYPES)
+
+
+def parse_mission(text: str) -> Expr:
+    """Read a mission worded as ``describe`` words them back into an expression."""
+    if not isinstance(text, str) or not text.strip():
+        raise AlgebraError("empty mission")
+    lowered = text.lower().replace(",", " , ")
+    unknown = [w for w in lowered.split() if w not in _MISSION_WORDS]
+    if unknown:
+        raise AlgebraError(f"unknown word {unknown[0]!r} in mission {text!r}")
+    try:
+        tree = _mission_parser.parse(lowered)
+    except lark.exceptions.UnexpectedInput as error:
+        raise AlgebraError(f"cannot read mission {text!r} near column "
+                           f"{getattr(error, 'column', '?')}") from None
+    result = []
+    for phrase in tree.children:
+        colors, types, excluded = list(COLORS), list(TYPES), []
+        for part in phrase.children:
+            if isinstance(part, lark.Token):
+                continue
+            words = [str(tok) for tok in part.children]
+            if part.data == "colors":
+                colors = words
+            elif part.data == "nouns":
+                types = words or list(TYPES)
+            elif part.data == "negation":
+                excluded = words
+        colors = [c for c in colors if c not in excluded]
+        if not colors:
+            raise UnsatisfiableTask(f"mission {text!r} excludes every colour it names")
+        result.append(Phrase(tuple(c for c in COLORS if c in colors),
+                             tuple(t for t in TYPES if t in types)).expr())
+    return disjunction(*result)

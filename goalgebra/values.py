@@ -1,0 +1,57 @@
+"""Value-function interface, composition over the parse tree, and the composed policy.
+
+A value-function set maps a batch of observations to ``{name: Q [batch, goals, actions]}`` for
+the names in ``VALUE_FUNCTIONS`` (9 primitives, MAX, MIN). Composition follows the Boolean task
+algebra of Nangue Tasse et al. (2020): OR = max, AND = min, NOT = (Q_MAX + Q_MIN) - Q.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from goalgebra.algebra import And, Expr, Not, Or, Prim, as_expr
+
+
+class ValueFunctions(Protocol):
+    def __call__(self, obs: np.ndarray) -> Mapping[str, torch.Tensor]: ...
+
+
+def compose(expr: Expr, q: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    """The value function of ``expr`` from those of the primitives, MAX and MIN."""
+    match expr:
+        case Prim(name):
+            return q[name]
+        case Not(arg):
+            return q["MAX"] + q["MIN"] - compose(arg, q)
+        case And(left, right):
+            return torch.minimum(compose(left, q), compose(right, q))
+        case Or(left, right):
+            return torch.maximum(compose(left, q), compose(right, q))
+    raise TypeError(f"not an expression: {expr!r}")
+
+
+def greedy_actions(q: torch.Tensor, goals_present: torch.Tensor | np.ndarray) -> torch.Tensor:
+    """pi(s) = argmax_a max_g Q(s, g, a) over the goals present in the room, ``[B]``.
+
+    Without the mask the max over goals can chase an object that is not there.
+    """
+    present = torch.as_tensor(goals_present, dtype=torch.bool, device=q.device)
+    masked = q.masked_fill(~present[:, :, None], float("-inf"))
+    return masked.amax(dim=1).argmax(dim=1)
+
+
+class ComposedPolicy:
+    """Acts greedily on the composed value function of a task."""
+
+    def __init__(self, values: ValueFunctions, task: str | Expr):
+        self.values = values
+        self.expr = as_expr(task)
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray, goals_present: np.ndarray) -> np.ndarray:
+        q = compose(self.expr, self.values(obs))
+        return greedy_actions(q, goals_present).cpu().numpy()
