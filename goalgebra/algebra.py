@@ -95,7 +95,7 @@ _EXPRESSION_GRAMMAR = r"""
 _OR.2: /or\b/i
 _AND.2: /and\b/i
 _NOT.2: /not\b/i
-NAME: /[A-Za-z_][A-Za-z0-9_]*/
+NAME: /(?!(and|or|not)\b)[A-Za-z_][A-Za-z0-9_]*/i
 %ignore /\s+/
 """
 
@@ -106,9 +106,6 @@ _READABLE = {"NAME": "a primitive", "_NOT": "'not'", "LPAR": "'('", "RPAR": "')'
 class _ToExpr(lark.Transformer):
     def prim(self, items):
         name = items[0].lower()
-        if name in ("and", "or", "not"):
-            raise AlgebraError(f"unexpected {str(items[0])!r} at column {items[0].column}; "
-                               "expected '(' or 'not' or a primitive")
         if name not in PRIMITIVES:
             raise AlgebraError(f"unknown primitive {str(items[0])!r} at column {items[0].column}; "
                                f"known: {', '.join(PRIMITIVES)}")
@@ -222,6 +219,14 @@ def goal_mask(task: str | Expr) -> int:
     raise TypeError(f"not an expression: {task!r}")
 
 
+def satisfiable(task: str | Expr) -> Expr:
+    """The parsed task, or UnsatisfiableTask when no object satisfies it."""
+    expr = as_expr(task)
+    if goal_mask(expr) == 0:
+        raise UnsatisfiableTask(f"{to_text(expr)!r} accepts no object")
+    return expr
+
+
 def goal_indices(task: str | Expr) -> tuple[int, ...]:
     mask = goal_mask(task)
     return tuple(g for g in range(NUM_GOALS) if mask >> g & 1)
@@ -311,7 +316,7 @@ def phrases(task: str | Expr) -> tuple[Phrase, ...]:
 @lru_cache(maxsize=4096)
 def _cover(mask: int) -> tuple[Phrase, ...]:
     if mask == 0:
-        raise UnsatisfiableTask("the expression accepts no object")
+        raise UnsatisfiableTask("the task accepts no object")
     # The maximal rectangles: for each set of types, every colour that has all of them.
     candidates = []
     for r in range(len(TYPES), 0, -1):

@@ -17,6 +17,7 @@ from goalgebra.algebra import (
     normal_form,
     parse,
     parse_mission,
+    satisfiable,
 )
 
 
@@ -52,8 +53,7 @@ def _count(text: str) -> int:
 def _tasks(spec: str) -> tuple[str, ...]:
     if spec in TASK_SETS:
         return TASK_SETS[spec]
-    goal_indices(spec)  # a single expression: malformed or unsatisfiable fails here
-    return (canonical(spec),)
+    return (canonical(satisfiable(spec)),)
 
 
 def _exact_policy_for(rewards=None):
@@ -110,8 +110,7 @@ def cmd_follow(args) -> None:
 
     from goalgebra.env import PickUpObjEnv
 
-    expr = parse_mission(args.mission)
-    goal_indices(expr)
+    expr = satisfiable(parse_mission(args.mission))
     if args.gif and not os.path.isdir(os.path.dirname(os.path.abspath(args.gif))):
         raise UsageError(f"cannot write {args.gif}: its folder does not exist")
     policy = _exact_policy_for()(expr)

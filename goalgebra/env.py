@@ -21,6 +21,7 @@ from goalgebra.algebra import (
     describe,
     goal_indices,
     goal_mask,
+    satisfiable,
 )
 
 
@@ -134,9 +135,7 @@ class PickUpObjEnv(RoomGridLevel):
         if not 0 <= num_distractors < (room_size - 2) ** 2 // 3:
             raise ValueError(f"{num_distractors} distractors do not fit a room of size "
                              f"{room_size}")
-        self._fixed_task = None if task is None else as_expr(task)
-        if self._fixed_task is not None:
-            goal_indices(self._fixed_task)  # an unsatisfiable task fails here, not at reset
+        self._fixed_task = None if task is None else satisfiable(task)
         self.task: Expr | None = self._fixed_task
         self.num_distractors = num_distractors
         self.obs_type = obs_type
@@ -187,8 +186,7 @@ class PickUpObjEnv(RoomGridLevel):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if options and "task" in options:
-            self._fixed_task = as_expr(options["task"])
-            goal_indices(self._fixed_task)
+            self._fixed_task = satisfiable(options["task"])
         obs, _ = super(RoomGridLevel, self).reset(seed=seed)
         return obs, self._info(None)
 

@@ -7,7 +7,9 @@ the goal-oriented value of aiming at goal g is
 
     Qbar(s, g, a) = max_o  step * (1 - gamma^(k-1)) / (1 - gamma) + gamma^(k-1) * R(g, o)
 
-with R(g, o) = r_task(g) when o is of kind g, else rbar_MIN (gamma = 1: step * (k - 1) + R).
+with R(g, o) = r_task(g) when o is of kind g, else rbar_MIN (gamma = 1: step * (k - 1) + R);
+with gamma < 1, an action that does not end the episode is also worth at least the return of
+never ending it, step / (1 - gamma).
 These are the upper bound that learned value functions are measured against, and the oracle
 of the tests.
 """
@@ -77,11 +79,13 @@ def layout_steps(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def returns(steps: np.ndarray, terminal_reward: np.ndarray, rewards: Rewards) -> np.ndarray:
-    """Return of a path of ``steps`` steps ending in ``terminal_reward`` (broadcasting)."""
+    """Return of a path of ``steps`` steps ending in ``terminal_reward`` (broadcasting); -inf
+    where no such path exists (inf steps)."""
     if rewards.gamma == 1.0:
         return rewards.step * (steps - 1) + terminal_reward
     disc = rewards.gamma ** (steps - 1)
-    return rewards.step * (1 - disc) / (1 - rewards.gamma) + disc * terminal_reward
+    ret = rewards.step * (1 - disc) / (1 - rewards.gamma) + disc * terminal_reward
+    return np.where(np.isinf(steps), -np.inf, ret)
 
 
 class ExactValues:
@@ -143,6 +147,10 @@ class ExactValues:
         own = kinds[:, None, :] == g[None, :, None]  # [B, G, O]
         terminal = np.where(own, task_rewards[g][None, :, None], self.rewards.rbar_min)
         q = returns(steps[:, None, :, :], terminal[:, :, None, :], self.rewards).max(axis=-1)
+        if self.rewards.gamma < 1.0:  # never ending the episode may beat a bad ending
+            endless = self.rewards.step / (1 - self.rewards.gamma)
+            ends_now = (steps == 1).any(axis=-1)[:, None, :]  # a pickup in front of an object
+            q = np.where(ends_now, q, np.maximum(q, endless))
         return torch.from_numpy(q.astype(np.float32))
 
     def __call__(self, obs: np.ndarray) -> dict[str, torch.Tensor]:

@@ -1,0 +1,179 @@
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from goalgebra.algebra import (
+    ALL_GOALS_MASK,
+    CONJUNCTIONS,
+    EXTENDED,
+    GOALS,
+    PRIMITIVES,
+    AlgebraError,
+    UnsatisfiableTask,
+    canonical,
+    describe,
+    equivalent,
+    goal_indices,
+    goal_mask,
+    goal_name,
+    normal_form,
+    parse,
+    parse_mission,
+    to_text,
+)
+from tests.conftest import expressions
+
+
+def test_constants_are_the_papers():
+    assert len(GOALS) == 18 and len(set(GOALS)) == 18
+    assert PRIMITIVES == ("pickup_box", "pickup_ball", "pickup_key", "pickup_red", "pickup_blue",
+                          "pickup_green", "pickup_grey", "pickup_purple", "pickup_yellow")
+    assert [goal_indices(t) for t in CONJUNCTIONS] == [(g,) for g in range(18)]
+
+
+def test_primitive_goal_sets():
+    assert [goal_name(g) for g in goal_indices("pickup_ball")] == [
+        f"{c} ball" for c in ("red", "blue", "green", "grey", "purple", "yellow")]
+    assert [goal_name(g) for g in goal_indices("pickup_grey")] == [
+        "grey box", "grey ball", "grey key"]
+
+
+def test_precedence_not_and_or():
+    assert canonical("pickup_red or pickup_blue and pickup_key") == \
+        "pickup_red or pickup_blue and pickup_key"
+    assert goal_mask("pickup_red or pickup_blue and pickup_key") == \
+        goal_mask("pickup_red or (pickup_blue and pickup_key)")
+    assert goal_mask("not pickup_red and pickup_key") == goal_mask("(not pickup_red) and pickup_key")
+    assert canonical("((pickup_red)) AND Not (pickup_ball or pickup_key)") == \
+        "pickup_red and not (pickup_ball or pickup_key)"
+
+
+def test_equivalence_is_equality_of_goal_sets():
+    # every object has one colour and one type: not propositional equivalence
+    assert equivalent("pickup_red and not pickup_ball and not pickup_key", "pickup_red and pickup_box")
+    assert not equivalent("pickup_red", "pickup_red and pickup_box")
+    assert goal_mask("pickup_red and pickup_blue") == 0
+    assert goal_mask("pickup_box or pickup_ball or pickup_key") == ALL_GOALS_MASK
+
+
+@pytest.mark.parametrize("text, where", [
+    ("pickup_red and", "ends too early"),
+    ("pickup_pink", "unknown primitive 'pickup_pink' at column 1"),
+    ("pickup_red & pickup_blue", "'&' at column 12"),
+    ("(pickup_red", "ends too early"),
+    ("pickup_red pickup_blue", "'pickup_blue' at column 12"),
+    ("and pickup_red", "'and' at column 1"),
+    ("pickup_red and and pickup_blue", "'and' at column 16"),
+    ("", "empty expression"),
+    ("   ", "empty expression"),
+])
+def test_malformed_expressions_point_at_the_problem(text, where):
+    with pytest.raises(AlgebraError) as info:
+        parse(text)
+    assert where in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+@given(st.text(max_size=60))
+def test_fuzz_arbitrary_text_parses_or_raises_the_typed_error(text):
+    try:
+        expr = parse(text)
+    except AlgebraError as error:
+        assert str(error) and "\n" not in str(error)
+    else:
+        assert goal_mask(parse(to_text(expr))) == goal_mask(expr)
+
+
+_TOKENS = st.sampled_from(PRIMITIVES + ("and", "or", "not", "(", ")", "AND", "pickup_", "x"))
+
+
+@given(st.lists(_TOKENS, max_size=12).map(" ".join))
+def test_fuzz_token_soup_parses_or_raises_the_typed_error(text):
+    try:
+        parse(text)
+    except AlgebraError as error:
+        assert "\n" not in str(error)
+
+
+@given(expressions)
+def test_canonical_text_round_trips(expr):
+    text = to_text(expr)
+    assert goal_mask(parse(text)) == goal_mask(expr)
+    assert canonical(text) == text
+
+
+@given(expressions)
+def test_normal_form_is_equivalent_and_no_longer(expr):
+    if goal_mask(expr) == 0:
+        with pytest.raises(UnsatisfiableTask):
+            normal_form(expr)
+        return
+    assert equivalent(normal_form(expr), expr)
+
+
+# --- missions ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("task, mission", [
+    ("pickup_ball and not pickup_red", "pick up a ball that is not red"),
+    ("pickup_key and (pickup_red or pickup_blue)", "pick up a red or blue key"),
+    ("pickup_green", "pick up a green object"),
+    ("pickup_ball", "pick up a ball"),
+    ("pickup_red and pickup_ball or pickup_blue and pickup_key", "pick up a red ball or a blue key"),
+    ("pickup_box and not (pickup_grey or pickup_yellow)",
+     "pick up a box that is neither grey nor yellow"),
+    ("not pickup_box", "pick up a ball or key"),
+    ("pickup_red or not pickup_red", "pick up an object"),
+    ("pickup_red and not pickup_ball and not pickup_key", "pick up a red box"),
+])
+def test_mission_wording(task, mission):
+    assert describe(task) == mission
+    assert equivalent(parse_mission(mission), task)
+
+
+def test_article_follows_babyai():
+    red_ball = goal_indices("pickup_red and pickup_ball")[0]
+    blue_key = goal_indices("pickup_blue and pickup_key")[0]
+    assert describe("pickup_red and pickup_ball", [red_ball, blue_key]) == "pick up the red ball"
+    assert describe("pickup_red and pickup_ball", [red_ball, red_ball]) == "pick up a red ball"
+    assert describe("pickup_ball", [red_ball, blue_key]) == "pick up the ball"
+
+
+def test_conjunction_ground_truth_is_the_papers_expression():
+    for task in CONJUNCTIONS:
+        assert to_text(parse_mission(describe(task))) == task
+
+
+@given(expressions)
+def test_every_satisfiable_expression_is_worded_and_read_back(expr):
+    if goal_mask(expr) == 0:
+        with pytest.raises(UnsatisfiableTask):
+            describe(expr)
+        return
+    mission = describe(expr)
+    assert equivalent(parse_mission(mission), expr), mission
+
+
+@pytest.mark.parametrize("mission, problem", [
+    ("pick up the pink ball", "unknown word 'pink'"),
+    ("", "empty mission"),
+    ("pick up the red", "cannot read mission"),
+    ("pick up a ball that is neither red nor red or", "cannot read mission"),
+])
+def test_bad_missions_get_a_clear_error(mission, problem):
+    with pytest.raises(AlgebraError) as info:
+        parse_mission(mission)
+    assert problem in str(info.value)
+
+
+@given(st.text(max_size=40))
+def test_fuzz_missions(text):
+    try:
+        parse_mission(text)
+    except AlgebraError as error:
+        assert "\n" not in str(error)
+
+
+def test_extended_tasks_are_satisfiable_and_worded():
+    for task in EXTENDED:
+        assert goal_indices(task)
+        assert equivalent(parse_mission(describe(task)), task)

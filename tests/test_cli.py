@@ -1,0 +1,76 @@
+import contextlib
+import io
+import json
+import subprocess
+import sys
+
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from goalgebra.cli import main
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "goalgebra.cli", *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_parse_prints_canonical_form_and_goals(capsys):
+    assert main(["parse", "pickup_red and not pickup_ball and not pickup_key", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["canonical"] == "pickup_red and not pickup_ball and not pickup_key"
+    assert out["normal_form"] == "pickup_red and pickup_box"
+    assert out["goals"] == ["red box"]
+
+
+def test_evaluate_json_schema():
+    result = run("evaluate", "--policy", "exact", "--tasks", "pickup_ball or pickup_red",
+                 "--distractors", "4", "--episodes", "30", "--seed", "1", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert set(report) == {"tasks", "mean_success"}
+    task = report["tasks"]["pickup_ball or pickup_red"]
+    assert set(task) == {"success", "episodes", "mean_steps"}
+    assert task["episodes"] == 30 and task["success"] == 1.0 and report["mean_success"] == 1.0
+
+
+def test_follow_acts_and_writes_a_gif(tmp_path):
+    gif = tmp_path / "episode.gif"
+    result = run("follow", "pick up a ball that is not red", "--distractors", "4", "--gif", str(gif))
+    assert result.returncode == 0, result.stderr
+    assert "expression: pickup_ball and not pickup_red" in result.stdout
+    assert "success" in result.stdout
+    assert gif.read_bytes()[:6] == b"GIF89a"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["parse", "pickup_red and"], "ends too early"),
+    (["parse", "pickup_red and pickup_blue"], "accepts no object"),
+    (["evaluate", "--tasks", "pickup_pink"], "unknown primitive 'pickup_pink'"),
+    (["evaluate", "--episodes", "0"], "must be at least 1"),
+    (["evaluate", "--distractors", "many"], "not a whole number"),
+    (["evaluate", "--distractors", "40"], "do not fit"),
+    (["evaluate", "--policy", "magic"], "invalid choice"),
+    (["follow", "pick up the pink ball"], "unknown word 'pink'"),
+    (["follow", ""], "empty mission"),
+    (["follow", "pick up the red ball", "--gif", "/no/such/folder/x.gif"], "does not exist"),
+    (["frobnicate"], "invalid choice"),
+    ([], "required"),
+])
+def test_bad_input_gets_one_line_and_exit_2(args, message):
+    result = run(*args)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+@settings(max_examples=60)
+@given(st.text(max_size=40))
+def test_fuzz_cli_parse_never_crashes(text):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(["parse", text])
+    assert code in (0, 2)
+    if code == 2:
+        assert len(err.getvalue().strip().splitlines()) == 1
