@@ -176,6 +176,7 @@ def to_text(expr: Expr) -> str:
     raise TypeError(f"not an expression: {expr!r}")
 
 
+@lru_cache(maxsize=4096)
 def canonical(task: str | Expr) -> str:
     return to_text(as_expr(task))
 
@@ -205,6 +206,7 @@ def _attribute_mask(word: str) -> int:
 PRIMITIVE_MASKS: dict[str, int] = {f"pickup_{w}": _attribute_mask(w) for w in TYPES + COLORS}
 
 
+@lru_cache(maxsize=8192)
 def goal_mask(task: str | Expr) -> int:
     """The goals an expression accepts, as a bit mask (bit g for goal g)."""
     match as_expr(task):

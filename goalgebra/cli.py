@@ -128,7 +128,7 @@ def cmd_follow(args) -> None:
         done = terminated or truncated
         if args.gif:
             frames.append(env.get_frame(highlight=False, tile_size=32))
-    picked = "nothing" if info["goal"] is None else goal_name(info["goal"])
+    picked = "nothing" if info["goal"] < 0 else goal_name(info["goal"])
     print(f"result:     {'success' if info['success'] else 'failure'} in {steps} steps "
           f"(picked up {picked})")
     if args.gif:

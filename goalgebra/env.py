@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import gymnasium as gym
@@ -41,6 +42,7 @@ class Rewards:
 
 PAPER_REWARDS = Rewards()
 MAX_STEPS = 50
+NO_GOAL = -1  # info["goal"] while nothing has been picked up
 OBS_TYPES = ("symbolic", "rgb")
 RGB_TILE = 12  # 7 cells x 12 px = the paper's 84 x 84 image for the default room
 AGENT_CODE = OBJECT_TO_IDX["agent"]
@@ -62,6 +64,14 @@ class SealedBox(Box):
 
 
 OBJECT_CLASSES = {"box": SealedBox, "ball": Ball, "key": Key}
+
+
+@lru_cache(maxsize=16)
+def _empty_room(width: int, height: int) -> np.ndarray:
+    room = np.zeros((width, height, 3), dtype=np.uint8)
+    room[..., 0] = OBJECT_TO_IDX["empty"]
+    room[[0, -1], :] = room[:, [0, -1]] = (OBJECT_TO_IDX["wall"], COLOR_TO_IDX["grey"], 0)
+    return room
 
 
 def goal_of_object(obj) -> int:
@@ -104,7 +114,8 @@ class PickUpObjEnv(RoomGridLevel):
     ## Termination
 
     Any pickup ends the episode; ``info["goal"]`` is the goal index of the object picked
-    (``GOALS[goal]`` is its (colour, type)) and ``info["success"]`` whether the task accepts it.
+    (``GOALS[goal]`` is its (colour, type); -1 before any pickup) and ``info["success"]``
+    whether the task accepts it.
     Truncated after ``max_steps`` (50) steps.
 
     ## Registered Configurations
@@ -173,14 +184,39 @@ class PickUpObjEnv(RoomGridLevel):
             color, type_ = GOALS[k]
             self.place_in_room(0, 0, OBJECT_CLASSES[type_](color))
         self.place_agent(0, 0)
-        self.check_objs_reachable()
+        self._static = self._encode_room()  # the room is static: encode it once
+        if not self.objects_reachable():
+            raise RejectSampling("an object cannot be reached without moving another")
         self.room_goals = tuple(kinds)  # the target first
         self.mission = describe(self.task, self.room_goals)
         self._accepted = goal_mask(self.task)
         self._task_text = canonical(self.task)
         self._present = np.zeros(NUM_GOALS, dtype=bool)
         self._present[kinds] = True
-        self._static = self.grid.encode()  # the room is static: encode it once
+
+    def _encode_room(self) -> np.ndarray:
+        """``grid.encode()`` of the room, from its few objects rather than cell by cell."""
+        room = _empty_room(self.width, self.height).copy()
+        for obj in self.room_grid[0][0].objs:
+            room[obj.cur_pos[0], obj.cur_pos[1]] = obj.encode()
+        return room
+
+    def objects_reachable(self) -> bool:
+        """BabyAI's ``check_objs_reachable`` on the encoded room: every object borders a cell
+        that the agent can walk to without moving anything."""
+        codes = self._static[..., 0]
+        walkable = set(zip(*np.nonzero(codes == OBJECT_TO_IDX["empty"]), strict=True))
+        reached, stack = set(), [tuple(self.agent_pos)]
+        while stack:
+            cell = stack.pop()
+            if cell in reached or cell not in walkable:
+                continue
+            reached.add(cell)
+            x, y = cell
+            stack += [(x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)]
+        is_object = (codes >= OBJECT_TO_IDX["key"]) & (codes <= OBJECT_TO_IDX["box"])
+        objects = zip(*np.nonzero(is_object), strict=True)
+        return all({(x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)} & reached for x, y in objects)
 
     # --- gymnasium API --------------------------------------------------------------------
 
@@ -188,7 +224,7 @@ class PickUpObjEnv(RoomGridLevel):
         if options and "task" in options:
             self._fixed_task = satisfiable(options["task"])
         obs, _ = super(RoomGridLevel, self).reset(seed=seed)
-        return obs, self._info(None)
+        return obs, self._info(NO_GOAL)
 
     def step(self, action: int):
         fwd = self.grid.get(*self.front_pos)
@@ -198,19 +234,19 @@ class PickUpObjEnv(RoomGridLevel):
             x, y = self.front_pos
             self._static[x, y] = (OBJECT_TO_IDX["empty"], 0, 0)
         obs, _, _, truncated, _ = super(RoomGridLevel, self).step(action)
-        goal = None if picked is None else goal_of_object(picked)
-        if goal is None:
+        goal = NO_GOAL if picked is None else goal_of_object(picked)
+        if goal == NO_GOAL:
             reward = self.rewards.step
         elif self._accepted >> goal & 1:
             reward = self.rewards.success
         else:
             reward = self.rewards.failure
-        terminated = goal is not None
+        terminated = goal != NO_GOAL
         return obs, reward, terminated, truncated and not terminated, self._info(goal)
 
-    def _info(self, goal: int | None) -> dict[str, Any]:
+    def _info(self, goal: int) -> dict[str, Any]:
         return {"mission": self.mission, "task": self._task_text, "goal": goal,
-                "success": goal is not None and bool(self._accepted >> goal & 1),
+                "success": goal != NO_GOAL and bool(self._accepted >> goal & 1),
                 "goals_present": self._present.copy()}
 
     def gen_obs(self) -> np.ndarray:

@@ -16,6 +16,8 @@ of the tests.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import torch
 from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
@@ -25,57 +27,75 @@ from goalgebra.env import AGENT_CODE, PAPER_REWARDS, Rewards
 
 NUM_ACTIONS = 7
 LEFT, RIGHT, FORWARD, PICKUP = 0, 1, 2, 3
-_FREE = (OBJECT_TO_IDX["empty"], AGENT_CODE)
 _OBJECT_CODES = {OBJECT_TO_IDX[t]: t for t in TYPES}
 _COLOR_CODES = {i: c for c, i in COLOR_TO_IDX.items()}
 _DIRS = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)])  # minigrid's DIR_TO_VEC
 
 
-def layout_steps(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Shortest paths of one layout (a symbolic observation, ``[W, H, 3]``).
-
-    Returns ``steps [W, H, 4, A, O]``: the number of steps, the final pickup included, of the
-    best path that starts with action A in state (x, y, dir) and picks up object O (inf where
-    none does), and ``kinds [O]``: the goal index of each object.
-    """
-    codes = grid[..., 0]
-    w, h = codes.shape
-    free = np.isin(codes, _FREE)
-    objects = [(x, y) for x in range(w) for y in range(h) if codes[x, y] in _OBJECT_CODES]
-    kinds = np.array([goal_index(_COLOR_CODES[grid[x, y, 1]], _OBJECT_CODES[codes[x, y]])
-                      for x, y in objects], dtype=np.int64)
-    # Cells in front of every state, clipped to the grid (the border is wall).
-    xs, ys, ds = np.meshgrid(np.arange(w), np.arange(h), np.arange(4), indexing="ij")
+@lru_cache(maxsize=16)
+def _moves(w: int, h: int) -> tuple[np.ndarray, ...]:
+    """For states s = (x * h + y) * 4 + dir of a w x h grid: the cell each state stands on, the
+    cell in front of it (clipped to the grid, whose border is wall), and the states after
+    turning left, turning right and stepping forward into the front cell."""
+    xs, ys, ds = (a.ravel() for a in np.meshgrid(np.arange(w), np.arange(h), np.arange(4),
+                                                  indexing="ij"))
     fx = np.clip(xs + _DIRS[ds, 0], 0, w - 1)
     fy = np.clip(ys + _DIRS[ds, 1], 0, h - 1)
-    fwd_free = free[fx, fy]
-    nx, ny = np.where(fwd_free, fx, xs), np.where(fwd_free, fy, ys)
-    inf = np.inf
-    dist = np.full((len(objects), w, h, 4), inf)  # moves before facing object o
-    for o, (ox, oy) in enumerate(objects):
-        dist[o][free[..., None] & (fx == ox) & (fy == oy)] = 0
-    while True:  # Bellman-Ford over the three moves; converges in the room's diameter
-        turns = np.minimum(np.roll(dist, 1, axis=-1), np.roll(dist, -1, axis=-1))
-        best = np.minimum(turns, dist[:, nx, ny, ds])
-        new = np.minimum(dist, 1 + best)
-        new[:, ~free] = inf
-        if np.array_equal(new, dist):
+    cell, front = xs * h + ys, fx * h + fy
+    left = cell * 4 + (ds - 1) % 4
+    right = cell * 4 + (ds + 1) % 4
+    ahead = front * 4 + ds
+    return cell, front, left, right, ahead
+
+
+def layout_steps(grids: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Shortest paths of layouts (symbolic observations ``[N, W, H, 3]``, agent removed),
+    computed together.
+
+    For each layout: ``steps [S, A, O]`` for states s = (x * H + y) * 4 + dir, the number of
+    steps, the final pickup included, of the best path that starts with action A in state s
+    and picks up object O (inf where none does); and ``kinds [O]``, each object's goal index.
+    """
+    n, w, h = grids.shape[:3]
+    cell, front, left, right, ahead = _moves(w, h)
+    codes = grids[..., 0].reshape(n, -1)
+    colors = grids[..., 1].reshape(n, -1)
+    free = (codes == OBJECT_TO_IDX["empty"]) | (codes == AGENT_CODE)
+    is_object = (codes >= min(_OBJECT_CODES)) & (codes <= max(_OBJECT_CODES))
+    counts = is_object.sum(axis=1)
+    objects = np.full((n, counts.max()), -1)  # object cells, padded with -1 (faced by none)
+    kinds = []
+    for i in range(n):
+        cells = np.flatnonzero(is_object[i])
+        objects[i, :len(cells)] = cells
+        kinds.append(np.array([goal_index(_COLOR_CODES[colors[i, c]], _OBJECT_CODES[codes[i, c]])
+                               for c in cells.tolist()], dtype=np.int64))
+    standing = free[:, cell][:, None, :]  # [N, 1, S]
+    forward = np.where(free[:, front], ahead, np.arange(len(cell)))  # [N, S]
+    num_states, num_objects = len(cell), objects.shape[1]
+    rows = np.arange(n * num_objects).reshape(n, num_objects, 1) * num_states
+    forward_flat = rows + forward[:, None, :]  # indices into dist.ravel(), [N, O, S]
+    facing = front[None, None, :] == objects[:, :, None]  # [N, O, S]
+    dist = np.where(facing & standing, 0.0, np.inf)  # moves before facing object o
+    while True:  # Bellman-Ford over the three moves; converges within the room's diameter
+        best = np.minimum(np.minimum(dist[..., left], dist[..., right]),
+                          dist.ravel()[forward_flat])
+        new = np.where(standing, np.minimum(dist, 1 + best), np.inf)
+        if not (new < dist).any():
             break
         dist = new
-    d = np.moveaxis(dist, 0, -1)  # [W, H, 4, O]
-    steps = np.empty((w, h, 4, NUM_ACTIONS, len(objects)))
-    steps[..., :, :] = (d + 2)[..., None, :]  # an action that stays: 1 + moves + pickup
-    steps[..., LEFT, :] = np.roll(d, 1, axis=2) + 2
-    steps[..., RIGHT, :] = np.roll(d, -1, axis=2) + 2
-    steps[..., FORWARD, :] = d[nx, ny, ds] + 2
-    facing = np.full((w, h, 4), -1)
-    for o, (ox, oy) in enumerate(objects):
-        facing[(fx == ox) & (fy == oy)] = o
-    pick = steps[..., PICKUP, :]
-    pick[facing >= 0] = inf  # picking up ends the episode at the object in front
-    ix = np.nonzero(facing >= 0)
-    pick[ix + (facing[ix],)] = 1
-    return steps, kinds
+    result = []
+    for i in range(n):
+        d = dist[i, :counts[i]].T  # [S, O]
+        steps = np.repeat((d + 2)[:, None, :], NUM_ACTIONS, axis=1)  # staying: 1+moves+pickup
+        steps[:, LEFT] = d[left] + 2
+        steps[:, RIGHT] = d[right] + 2
+        steps[:, FORWARD] = d[forward[i]] + 2
+        face = facing[i, :counts[i]]
+        in_front = face.any(axis=0)  # picking up ends the episode at the object in front
+        steps[in_front, PICKUP] = np.where(face.T[in_front], 1.0, np.inf)
+        result.append((steps, kinds[i]))
+    return result
 
 
 def returns(steps: np.ndarray, terminal_reward: np.ndarray, rewards: Rewards) -> np.ndarray:
@@ -105,15 +125,6 @@ class ExactValues:
                           for m in PRIMITIVE_MASKS.values()], dtype=bool)
         self._primitive_masks = torch.from_numpy(masks)[None, :, :, None]  # [1, 9, G, 1]
 
-    def _layout(self, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        key = grid.tobytes()
-        found = self._cache.get(key)
-        if found is None:
-            if len(self._cache) >= self.cache_size:
-                self._cache.clear()
-            found = self._cache[key] = layout_steps(grid)
-        return found
-
     def state_steps(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per observation, ``steps [B, A, O]`` from the agent's state and ``kinds [B, O]``,
         objects padded with inf steps where rooms hold fewer."""
@@ -128,12 +139,21 @@ class ExactValues:
         adir = obs[np.arange(b), ax, ay, 2]
         blank = obs.copy()
         blank[np.arange(b), ax, ay] = (OBJECT_TO_IDX["empty"], 0, 0)
-        layouts = [self._layout(blank[i]) for i in range(b)]
+        keys = [blank[i].tobytes() for i in range(b)]
+        missing = {key: i for i, key in enumerate(keys) if key not in self._cache}
+        if len(self._cache) + len(missing) > self.cache_size:
+            self._cache.clear()
+            missing = {key: i for i, key in enumerate(keys)}
+        if missing:
+            new = layout_steps(blank[list(missing.values())])
+            self._cache.update(zip(missing, new, strict=True))
+        layouts = [self._cache[key] for key in keys]
         num_objects = max(len(k) for _, k in layouts)
         steps = np.full((b, NUM_ACTIONS, num_objects), np.inf)
         kinds = np.zeros((b, num_objects), dtype=np.int64)
+        state = (ax * h + ay) * 4 + adir
         for i, (s, k) in enumerate(layouts):
-            steps[i, :, :len(k)] = s[ax[i], ay[i], adir[i]]
+            steps[i, :, :len(k)] = s[state[i]]
             kinds[i, :len(k)] = k
         return steps, kinds
 

@@ -19,7 +19,7 @@ class Episode:
     seed: int
     success: bool
     steps: int
-    goal: int | None  # the goal picked up, None when the episode ran out of steps
+    goal: int  # the goal picked up; NO_GOAL (-1) when the episode ran out of steps
 
 
 def episode_seed(seed: int, episode: int) -> int:

@@ -123,7 +123,7 @@ def test_toggling_a_box_does_nothing():
         before = env.grid.encode()
         obs, reward, terminated, truncated, info = env.step(TOGGLE)
         assert np.array_equal(env.grid.encode(), before)
-        assert not terminated and reward == PAPER_REWARDS.step and info["goal"] is None
+        assert not terminated and reward == PAPER_REWARDS.step and info["goal"] == -1
 
 
 def test_step_limit_is_50():
@@ -161,3 +161,35 @@ def test_rgb_observation_is_the_whole_room():
     obs, _ = env.reset(seed=0)
     assert obs.shape == (84, 84, 3)
     assert np.array_equal(obs, env.get_frame(highlight=False, tile_size=12))
+
+
+def test_room_encoding_is_minigrids():
+    env = PickUpObjEnv(num_distractors=4)
+    for seed in range(30):
+        obs, _ = env.reset(seed=seed)
+        expected = env.grid.encode()
+        x, y = env.agent_pos
+        expected[x, y] = (10, 0, env.agent_dir)
+        assert np.array_equal(obs, expected)
+
+
+def test_reachability_check_agrees_with_babyai():
+    """On rooms with objects moved to random cells (many walled in), the fast check says what
+    BabyAI's check_objs_reachable says."""
+    rng = np.random.default_rng(0)
+    env = PickUpObjEnv(num_distractors=6)
+    verdicts = set()
+    for seed in range(300):
+        env.reset(seed=seed)
+        for obj in objects_of(env):
+            x, y = obj.cur_pos
+            nx, ny = (int(v) for v in rng.integers(1, 6, size=2))
+            if env.grid.get(nx, ny) is None and (nx, ny) != tuple(env.agent_pos):
+                env.grid.set(x, y, None)
+                env.grid.set(nx, ny, obj)
+                obj.cur_pos = (nx, ny)
+        env._static = env._encode_room()
+        verdict = env.objects_reachable()
+        assert verdict == env.check_objs_reachable(raise_exc=False)
+        verdicts.add(verdict)
+    assert verdicts == {True, False}

@@ -6,7 +6,8 @@ import copy
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
 from goalgebra.algebra import GOALS, NUM_GOALS, VALUE_FUNCTIONS, And, Not, Or, Prim, goal_mask
 from goalgebra.env import PAPER_REWARDS, PickUpObjEnv, Rewards

@@ -54,4 +54,4 @@ def test_rollouts_are_reproducible_and_policy_independent_in_layout():
 
     c = RoomBatch(8).run(turn_left, "pickup_ball", episodes=20, seed=3)
     assert [e.seed for e in c] == [e.seed for e in a]
-    assert all(not e.success and e.steps == 50 and e.goal is None for e in c)
+    assert all(not e.success and e.steps == 50 and e.goal == -1 for e in c)
