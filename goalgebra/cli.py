@@ -19,6 +19,7 @@ from goalgebra.algebra import (
     parse_mission,
     satisfiable,
 )
+from goalgebra.dqn import CheckpointError  # noqa: E402  (cheap: no model is built)
 
 
 class UsageError(Exception):
@@ -56,12 +57,19 @@ def _tasks(spec: str) -> tuple[str, ...]:
     return (canonical(satisfiable(spec)),)
 
 
-def _exact_policy_for(rewards=None):
-    from goalgebra.exact import ExactValues
-    from goalgebra.values import ComposedPolicy
+def _values(args):
+    """The value functions named by --policy (and --run), and the observation they read."""
+    if args.policy == "exact":
+        from goalgebra.exact import ExactValues
 
-    values = ExactValues() if rewards is None else ExactValues(rewards)
-    return lambda task: ComposedPolicy(values, task)
+        return ExactValues(), {}
+    if not getattr(args, "run", None):
+        raise UsageError("--policy learned needs --run DIR")
+    from goalgebra.dqn import LearnedValues, load_run
+
+    config, learners, _, _ = load_run(args.run)
+    return LearnedValues(learners, config.device), {"obs_type": config.obs_type,
+                                                    "room_size": config.room_size}
 
 
 def cmd_parse(args) -> None:
@@ -80,13 +88,13 @@ def cmd_parse(args) -> None:
 
 def cmd_evaluate(args) -> None:
     from goalgebra.rollout import evaluate
+    from goalgebra.values import ComposedPolicy
 
     tasks = _tasks(args.tasks)
-    if args.policy != "exact":
-        raise UsageError(f"policy {args.policy!r} is not available yet; use --policy exact")
-    report = evaluate(_exact_policy_for(), tasks, args.episodes, seed=args.seed,
-                      num_envs=args.envs, num_distractors=args.distractors,
-                      room_size=args.room_size)
+    values, room = _values(args)
+    report = evaluate(lambda task: ComposedPolicy(values, task), tasks, args.episodes,
+                      seed=args.seed, num_envs=args.envs, num_distractors=args.distractors,
+                      **{"room_size": args.room_size, **room})
     if args.json:
         print(json.dumps(report))
         return
@@ -113,8 +121,12 @@ def cmd_follow(args) -> None:
     expr = satisfiable(parse_mission(args.mission))
     if args.gif and not os.path.isdir(os.path.dirname(os.path.abspath(args.gif))):
         raise UsageError(f"cannot write {args.gif}: its folder does not exist")
-    policy = _exact_policy_for()(expr)
-    env = PickUpObjEnv(task=expr, num_distractors=args.distractors, room_size=args.room_size)
+    from goalgebra.values import ComposedPolicy
+
+    values, room = _values(args)
+    policy = ComposedPolicy(values, expr)
+    env = PickUpObjEnv(task=expr, num_distractors=args.distractors,
+                       **{"room_size": args.room_size, **room})
     obs, info = env.reset(seed=args.seed)
     print(f"mission:    {args.mission}")
     print(f"expression: {canonical(expr)}")
@@ -139,6 +151,90 @@ def cmd_follow(args) -> None:
         print(f"gif:        {args.gif}")
 
 
+def cmd_train_values(args) -> None:
+    from goalgebra.dqn import make_config, train
+
+    overrides = {"num_distractors": args.distractors, "seed": args.seed, "device": args.device}
+    if args.max_steps is not None:
+        overrides["max_steps"] = args.max_steps
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise UsageError(f"--set takes KEY=VALUE, not {item!r}")
+        overrides[key] = _setting(key, value)
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: no CUDA device is available here")
+    config = make_config(args.preset, **overrides)
+    train(config, args.run, resume=args.resume, progress=not args.quiet,
+          log=(lambda _: None) if args.quiet else print)
+    print(f"run saved in {args.run}")
+
+
+def _setting(key: str, value: str):
+    import dataclasses
+
+    from goalgebra.dqn import DQNConfig
+
+    kinds = {f.name: f.type for f in dataclasses.fields(DQNConfig)}
+    if key not in kinds:
+        raise UsageError(f"unknown setting {key!r}")
+    kind = kinds[key]
+    try:
+        if kind in ("int", int):
+            return int(value)
+        if kind in ("float", float):
+            return float(value)
+        if kind in ("bool", bool):
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError
+            return value.lower() in ("true", "1")
+        if kind.startswith("list"):
+            return value.split(",")
+    except ValueError:
+        raise UsageError(f"setting {key!r} cannot be {value!r}") from None
+    return value
+
+
+def cmd_table(args) -> None:
+    import csv
+    import statistics
+
+    from goalgebra.algebra import PRIMITIVES
+    from goalgebra.dqn import LearnedValues, load_run
+    from goalgebra.paper import APPENDIX_A
+    from goalgebra.rollout import evaluate
+    from goalgebra.values import ComposedPolicy
+
+    per_task: dict[str, list[float]] = {p: [] for p in PRIMITIVES}
+    for run in args.runs:
+        config, learners, _, _ = load_run(run)
+        values = LearnedValues(learners, config.device)
+        report = evaluate(lambda task, v=values: ComposedPolicy(v, task), PRIMITIVES,
+                          args.episodes, seed=args.seed, **config.room())
+        for task, result in report["tasks"].items():
+            per_task[task].append(result["success"])
+    rows = []
+    for task, values_ in per_task.items():
+        std = statistics.stdev(values_) if len(values_) > 1 else 0.0
+        rows.append((task, statistics.mean(values_), std, *APPENDIX_A[task]))
+    print(f"| task primitive | success ({len(args.runs)} runs, {args.episodes} episodes) "
+          "| paper (10 runs) |")
+    print("|---|---:|---:|")
+    for task, mean, std, paper_mean, paper_std in rows:
+        print(f"| {task} | {mean:.3f} ± {std:.3f} | {paper_mean:.3f} ± {paper_std:.3f} |")
+    if args.csv:
+        with open(args.csv, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["task", "success_mean", "success_std", "runs", "episodes",
+                             "paper_mean", "paper_std"])
+            for task, mean, std, paper_mean, paper_std in rows:
+                writer.writerow([task, f"{mean:.4f}", f"{std:.4f}", len(args.runs),
+                                 args.episodes, paper_mean, paper_std])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="goalgebra", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -146,10 +242,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("parse", help="canonical form, goal set and mission of an expression")
     p.add_argument("expression")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(run=cmd_parse)
+    p.set_defaults(command_fn=cmd_parse)
 
     p = sub.add_parser("evaluate", help="success of composed policies over a set of tasks")
     p.add_argument("--policy", default="exact", choices=["exact", "learned"])
+    p.add_argument("--run", metavar="DIR", help="the run of --policy learned")
     p.add_argument("--tasks", default="conjunctions",
                    help=f"{', '.join(TASK_SETS)}, or one expression (default: conjunctions)")
     p.add_argument("--distractors", type=_count, default=1)
@@ -158,24 +255,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--room-size", type=_positive, default=7)
     p.add_argument("--envs", type=_positive, default=32, help="rooms stepped together")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(run=cmd_evaluate)
+    p.set_defaults(command_fn=cmd_evaluate)
 
     p = sub.add_parser("follow", help="act on a mission with the composed policy")
     p.add_argument("mission")
-    p.add_argument("--policy", default="exact", choices=["exact"])
+    p.add_argument("--policy", default="exact", choices=["exact", "learned"])
+    p.add_argument("--run", metavar="DIR", help="the run of --policy learned")
     p.add_argument("--distractors", type=_count, default=1)
     p.add_argument("--room-size", type=_positive, default=7)
     p.add_argument("--seed", type=_count, default=0)
     p.add_argument("--gif", metavar="FILE", help="save the episode as an animated GIF")
-    p.set_defaults(run=cmd_follow)
+    p.set_defaults(command_fn=cmd_follow)
+
+    p = sub.add_parser("train-values", help="learn the 11 value functions with deep Q-learning")
+    p.add_argument("--run", metavar="DIR", required=True, help="folder for checkpoints, metrics")
+    p.add_argument("--preset", default="default", choices=["default", "paper"])
+    p.add_argument("--distractors", type=_count, default=1)
+    p.add_argument("--seed", type=_count, default=0)
+    p.add_argument("--max-steps", type=_positive, help="env steps, all value functions together")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    p.add_argument("--resume", action="store_true", help="continue DIR from its last checkpoint")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a setting of the preset (see goalgebra.dqn.DQNConfig)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(command_fn=cmd_train_values)
+
+    p = sub.add_parser("table", help="the paper's tables from runs")
+    p.add_argument("which", choices=["primitives"])
+    p.add_argument("--runs", nargs="+", required=True, metavar="DIR")
+    p.add_argument("--episodes", type=_positive, default=100)
+    p.add_argument("--seed", type=_count, default=0)
+    p.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
+    p.set_defaults(command_fn=cmd_table)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        args.run(args)
-    except (UsageError, AlgebraError, ValueError) as error:
+        args.command_fn(args)
+    except (UsageError, AlgebraError, ValueError, CheckpointError) as error:
         print(f"goalgebra: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
