@@ -320,13 +320,15 @@ class Replay:
 
 
 def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
-            goals_from: np.ndarray | None = None) -> tuple[torch.Tensor, float]:
+            goals_from: np.ndarray | None = None) -> tuple[torch.Tensor, float] | None:
     """Goal-relabelled TD loss: each transition is paired with every goal present in its room
     (or in ``goals_from``, the goal buffer), for each of the learner's value functions."""
     dev = config.device
     present = batch["present"] if goals_from is None else \
         np.broadcast_to(goals_from, batch["present"].shape)
     rows_np, goals_np = np.nonzero(present)
+    if len(rows_np) == 0:  # no goal to learn about yet (an empty goal buffer)
+        return None
     rows, goals = torch.as_tensor(rows_np, device=dev), torch.as_tensor(goals_np, device=dev)
     obs = torch.as_tensor(batch["obs"], device=dev)
     next_obs = torch.as_tensor(batch["next_obs"], device=dev)
@@ -584,107 +586,138 @@ METRICS = ["value_functions", "env_steps", "episodes", "updates", "epsilon", "td
            "steps_per_s", "wall_s"]
 
 
+class Rooms:
+    """The rooms one learner collects experience in, each episode aiming at one goal: a goal
+    present in the room (default), or one from the goal buffer of goals reached so far (the
+    paper's)."""
+
+    def __init__(self, config: DQNConfig, rng: np.random.Generator, goal_buffer: np.ndarray):
+        self.envs = [PickUpObjEnv(**config.room(), rewards=config.rewards)
+                     for _ in range(config.num_envs)]
+        n = len(self.envs)
+        self.obs = np.zeros((n, *config.obs_shape()), dtype=np.uint8)
+        self.present = np.zeros((n, NUM_GOALS), dtype=bool)
+        self.aim = np.zeros(n, dtype=np.int64)
+        self.rng, self.goal_buffer = rng, goal_buffer
+        self.from_buffer = config.network == "per-goal-nature-cnn"
+        self.seed_base, self.episodes = int(rng.integers(2**31)), 0
+        self.outcomes: list[bool] = []  # whether each finished episode reached its aim
+        for i in range(n):
+            self._start(i)
+
+    def _start(self, i: int) -> None:
+        o, info = self.envs[i].reset(seed=self.seed_base + self.episodes)
+        self.episodes += 1
+        self.obs[i], self.present[i] = o, info["goals_present"]
+        pool = self.goal_buffer if self.from_buffer and self.goal_buffer.any() else self.present[i]
+        self.aim[i] = self.rng.choice(np.flatnonzero(pool))
+
+    def step(self, actions: np.ndarray, replay: Replay) -> int:
+        """Step every room, store the transitions; returns the number of episodes ended."""
+        n = len(self.envs)
+        next_obs = np.empty_like(self.obs)
+        reached = np.full(n, NO_GOAL, dtype=np.int64)
+        ended = []
+        for i, env in enumerate(self.envs):
+            next_obs[i], _, terminated, truncated, info = env.step(int(actions[i]))
+            reached[i] = info["goal"]
+            if terminated:
+                self.goal_buffer[info["goal"]] = True
+            if terminated or truncated:
+                ended.append(i)
+                self.outcomes.append(bool(info["goal"] == self.aim[i]))
+        replay.add(self.obs, actions, next_obs, reached, self.present)
+        self.obs[:] = next_obs
+        for i in ended:
+            self._start(i)
+        return len(ended)
+
+
+def _gradient_step(learner: Learner, replay: Replay, config: DQNConfig,
+                   rng: np.random.Generator, goal_buffer: np.ndarray) -> tuple[float, float] | None:
+    goals_from = goal_buffer if config.network == "per-goal-nature-cnn" else None
+    result = td_loss(learner, replay.sample(config.batch_size, rng), config, goals_from)
+    if result is None:
+        return None
+    loss, q_mean = result
+    learner.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    nn.utils.clip_grad_norm_(learner.net.parameters(), 10.0)
+    learner.optimizer.step()
+    learner.updates += 1
+    update_target(learner, config)
+    return float(loss.detach()), q_mean
+
+
 def _train_learner(learner: Learner, replay: Replay, config: DQNConfig,
                    rng: np.random.Generator, steps_goal: int, progress: bool, log, checkpoint,
                    record, wall) -> None:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    envs = [PickUpObjEnv(**config.room(), rewards=config.rewards) for _ in range(config.num_envs)]
-    n = len(envs)
-    obs = np.zeros((n, *replay.obs.shape[1:]), dtype=np.uint8)
-    present = np.zeros((n, NUM_GOALS), dtype=bool)
-    aim = np.zeros(n, dtype=np.int64)  # the goal each room's episode is aiming at
-    goal_buffer = np.zeros(NUM_GOALS, dtype=bool)  # goals reached so far (paper preset)
-    goal_buffer[np.unique(replay.reached[:replay.size][replay.reached[:replay.size] >= 0])] = True
-    seed_base = int(rng.integers(2**31))
-
-    def start_episode(i: int) -> None:
-        o, info = envs[i].reset(seed=seed_base + learner.episodes * n + i)
-        obs[i], present[i] = o, info["goals_present"]
-        choices = np.flatnonzero(goal_buffer) if config.network == "per-goal-nature-cnn" \
-            and goal_buffer.any() else np.flatnonzero(present[i])
-        aim[i] = rng.choice(choices)
-
-    for i in range(n):
-        start_episode(i)
-    recent: list[bool] = []
-    loss_v = q_v = float("nan")
-    last_log = last_ckpt = learner.env_steps
-    t0, s0 = time.perf_counter(), learner.env_steps
-    # behaviour: epsilon-greedy on Q(s, aim, .) of MAX (default) or of its one value function
+    goal_buffer = np.zeros(NUM_GOALS, dtype=bool)  # goals reached so far
+    goal_buffer[replay.reached[:replay.size][replay.reached[:replay.size] >= 0]] = True
+    rooms = Rooms(config, rng, goal_buffer)
+    n = len(rooms.envs)
+    # behaviour: epsilon-greedy on Q(s, aim, .) of MAX (default) or of the one value function
     head = learner.names.index("MAX") if "MAX" in learner.names else 0
+    loss_v = q_v = float("nan")
+    last_eval = last_ckpt = learner.env_steps
+    t0, s0 = time.perf_counter(), learner.env_steps
     label = ",".join(learner.names) if len(learner.names) < 3 \
         else f"{len(learner.names)} value functions"
     columns = [TextColumn(f"[bold]{label}"), BarColumn(),
                TextColumn("{task.completed:,}/{task.total:,} env steps"),
                TextColumn("{task.fields[stats]}"), TimeElapsedColumn()]
-    with Progress(*columns, disable=not progress, transient=False) as bar:
-        task_id = bar.add_task("train", total=steps_goal, completed=learner.env_steps, stats="")
-        while learner.env_steps < steps_goal and not learner.finished:
-            frac = min(1.0, learner.env_steps / max(1, config.eps_steps))
-            eps = config.eps_start + frac * (config.eps_end - config.eps_start)
-            if learner.env_steps < config.learning_starts:
+    with Progress(*columns, disable=not progress) as bar:
+        bar_task = bar.add_task("train", total=steps_goal, completed=learner.env_steps, stats="")
+        try:
+            while learner.env_steps < steps_goal and not learner.finished:
+                frac = min(1.0, learner.env_steps / max(1, config.eps_steps))
+                eps = config.eps_start + frac * (config.eps_end - config.eps_start)
                 actions = rng.integers(NUM_ACTIONS, size=n)
-            else:
-                with torch.no_grad():
-                    x = torch.as_tensor(obs, device=config.device)
-                    rows = torch.arange(n, device=config.device)
-                    q = learner.net(x, rows, torch.as_tensor(aim, device=config.device))[:, head]
-                    actions = q.argmax(-1).cpu().numpy()
-                explore = rng.random(n) < eps
-                actions = np.where(explore, rng.integers(NUM_ACTIONS, size=n), actions)
-            next_obs = np.empty_like(obs)
-            reached = np.full(n, NO_GOAL, dtype=np.int64)
-            ended = np.zeros(n, dtype=bool)
-            for i, env in enumerate(envs):
-                o, _, terminated, truncated, info = env.step(int(actions[i]))
-                next_obs[i], reached[i] = o, info["goal"]
-                ended[i] = terminated or truncated
-                if terminated:
-                    goal_buffer[info["goal"]] = True
-                if ended[i]:
-                    recent.append(bool(terminated and info["goal"] == aim[i]))
-            replay.add(obs, actions, next_obs, reached, present)
-            learner.env_steps += n
-            obs[:] = next_obs
-            for i in np.flatnonzero(ended):
-                learner.episodes += 1
-                start_episode(int(i))
-            if learner.env_steps >= config.learning_starts:
-                for _ in range(config.updates_per_step):
-                    batch = replay.sample(config.batch_size, rng)
-                    goals_from = goal_buffer if config.network == "per-goal-nature-cnn" else None
-                    loss, q_mean = td_loss(learner, batch, config, goals_from)
-                    learner.optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                    nn.utils.clip_grad_norm_(learner.net.parameters(), 10.0)
-                    learner.optimizer.step()
-                    learner.updates += 1
-                    update_target(learner, config)
-                    loss_v, q_v = float(loss.detach()), q_mean
-            rate = (learner.env_steps - s0) / max(1e-9, time.perf_counter() - t0)
-            train_success = float(np.mean(recent[-200:])) if recent else float("nan")
-            bar.update(task_id, completed=learner.env_steps,
-                       stats=f"episodes {learner.episodes:,}  success {train_success:.2f}  "
-                             f"{rate:,.0f} steps/s")
-            if learner.env_steps - last_log >= config.eval_every or learner.env_steps >= steps_goal:
-                last_log = learner.env_steps
-                conj, worst = _evaluate_learner(learner, config)
-                learner.finished = worst >= config.target_success and (conj is None or conj >= 0.99)
-                row = {"value_functions": ";".join(learner.names), "env_steps": learner.env_steps,
-                       "episodes": learner.episodes, "updates": learner.updates,
-                       "epsilon": round(eps, 4), "td_loss": loss_v, "q_mean": q_v,
-                       "train_success": train_success,
-                       "eval_success_conjunctions": "" if conj is None else conj,
-                       "eval_success_min_task": worst, "steps_per_s": round(rate, 1),
-                       "wall_s": round(wall(), 1)}
-                record(row)
-                log(f"{label}: {learner.env_steps:,} env steps, {learner.updates:,} updates, "
-                    f"worst task success {worst:.3f}"
-                    + ("" if conj is None else f", conjunctions {conj:.3f}"))
-            if learner.env_steps - last_ckpt >= config.checkpoint_every or learner.finished:
-                last_ckpt = learner.env_steps
-                checkpoint()
+                if learner.env_steps >= config.learning_starts:
+                    with torch.no_grad():
+                        x = torch.as_tensor(rooms.obs, device=config.device)
+                        q = learner.net(x, torch.arange(n, device=config.device),
+                                        torch.as_tensor(rooms.aim, device=config.device))
+                    greedy = q[:, head].argmax(-1).cpu().numpy()
+                    actions = np.where(rng.random(n) < eps, actions, greedy)
+                learner.episodes += rooms.step(actions, replay)
+                learner.env_steps += n
+                if learner.env_steps >= config.learning_starts:
+                    for _ in range(config.updates_per_step):
+                        stats = _gradient_step(learner, replay, config, rng, goal_buffer)
+                        if stats is None:
+                            break
+                        loss_v, q_v = stats
+                rate = (learner.env_steps - s0) / max(1e-9, time.perf_counter() - t0)
+                recent = rooms.outcomes[-200:]
+                train_success = float(np.mean(recent)) if recent else float("nan")
+                bar.update(bar_task, completed=learner.env_steps,
+                           stats=f"episodes {learner.episodes:,}  success {train_success:.2f}  "
+                                 f"{rate:,.0f} steps/s")
+                done = learner.env_steps >= steps_goal
+                if learner.env_steps - last_eval >= config.eval_every or done:
+                    last_eval = learner.env_steps
+                    conj, worst = _evaluate_learner(learner, config)
+                    learner.finished = worst >= config.target_success and \
+                        (conj is None or conj >= 0.99)
+                    record({"value_functions": ";".join(learner.names),
+                            "env_steps": learner.env_steps, "episodes": learner.episodes,
+                            "updates": learner.updates, "epsilon": round(eps, 4),
+                            "td_loss": loss_v, "q_mean": q_v, "train_success": train_success,
+                            "eval_success_conjunctions": "" if conj is None else conj,
+                            "eval_success_min_task": worst, "steps_per_s": round(rate, 1),
+                            "wall_s": round(wall(), 1)})
+                    log(f"{label}: {learner.env_steps:,} env steps, {learner.updates:,} updates,"
+                        f" worst task success {worst:.3f}"
+                        + ("" if conj is None else f", conjunctions {conj:.3f}"))
+                if learner.env_steps - last_ckpt >= config.checkpoint_every or learner.finished:
+                    last_ckpt = learner.env_steps
+                    checkpoint()
+        except KeyboardInterrupt:  # keep everything up to this step, then stop
+            checkpoint()
+            raise
 
 
 def _evaluate_learner(learner: Learner, config: DQNConfig) -> tuple[float | None, float]:
