@@ -32,21 +32,25 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--max-steps", type=int, default=300_000)
     parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--rbar-min", type=float, default=-0.1)
     parser.add_argument("--out", default="runs/bench")
     args = parser.parse_args()
     torch.set_num_threads(2)
     rows = []
     for seed in args.seeds:
-        run = os.path.join(args.out, f"d{args.distractors}-s{seed}")
+        tag = "" if args.rbar_min == -0.1 else f"-rbar{args.rbar_min:g}"
+        run = os.path.join(args.out, f"d{args.distractors}{tag}-s{seed}")
         start = time.perf_counter()
         if not os.path.exists(os.path.join(run, "state.json")):
             train(make_config(num_distractors=args.distractors, seed=seed,
-                              max_steps=args.max_steps), run, progress=False)
+                              max_steps=args.max_steps, rbar_min=args.rbar_min), run,
+                  progress=False)
         wall = time.perf_counter() - start
         config, learners, _, state = load_run(run)
         learned = LearnedValues(learners)
         exact = ExactValues()
-        result = {"seed": seed, "distractors": args.distractors, "wall_s": state["wall_s"],
+        result = {"seed": seed, "distractors": args.distractors, "rbar_min": args.rbar_min,
+                  "wall_s": state["wall_s"],
                   "env_steps": learners[0].env_steps, "updates": learners[0].updates,
                   "solved": learners[0].finished}
         for name, tasks in [("conjunctions", CONJUNCTIONS), ("primitives", PRIMITIVES),

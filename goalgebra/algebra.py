@@ -46,38 +46,31 @@ class UnsatisfiableTask(AlgebraError):
 # --- expressions -------------------------------------------------------------------------
 
 
+class _Node:
+    def __str__(self) -> str:
+        return to_text(self)
+
+
 @dataclass(frozen=True)
-class Prim:
+class Prim(_Node):
     name: str
 
-    def __str__(self) -> str:
-        return to_text(self)
-
 
 @dataclass(frozen=True)
-class Not:
+class Not(_Node):
     arg: Expr
 
-    def __str__(self) -> str:
-        return to_text(self)
-
 
 @dataclass(frozen=True)
-class And:
+class And(_Node):
     left: Expr
     right: Expr
 
-    def __str__(self) -> str:
-        return to_text(self)
-
 
 @dataclass(frozen=True)
-class Or:
+class Or(_Node):
     left: Expr
     right: Expr
-
-    def __str__(self) -> str:
-        return to_text(self)
 
 
 Expr = Prim | Not | And | Or

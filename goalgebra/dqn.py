@@ -67,7 +67,7 @@ class DQNConfig:
     batch_size: int = 256
     buffer_size: int = 100_000
     learning_starts: int = 1_000  # random steps that fill the replay and goal buffers
-    updates_per_step: int = 1  # gradient updates per vector step
+    updates_per_step: int = 2  # gradient updates per vector step (of num_envs env steps)
     double_dqn: bool = True
     tau: float = 0.005  # Polyak averaging of the target network; 0 means hard copies
     target_every: int = 1_000  # updates between hard copies (tau = 0)
@@ -178,10 +178,15 @@ class SharedQNetwork(nn.Module):
             nn.Linear(hidden, num_heads * NUM_ACTIONS),
         )
 
-    def forward(self, obs: torch.Tensor, rows: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-        """obs ``[B, W, H, 3]`` uint8; rows, goals ``[R]``: the observation and goal of each
-        row. Returns ``[R, heads, actions]``."""
-        wall, kind = egocentric(obs)
+    @staticmethod
+    def view(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return egocentric(obs)
+
+    def forward(self, obs, rows: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        """obs ``[B, W, H, 3]`` uint8 (or its ``view``, computed once for several passes);
+        rows, goals ``[R]``: the observation and goal of each row. Returns
+        ``[R, heads, actions]``."""
+        wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
         kind = kind[rows]
         x = torch.cat([wall[rows].flatten(1), (kind >= 0).flatten(1),
                        (kind == goals[:, None, None]).flatten(1)], dim=1).float()
@@ -210,6 +215,10 @@ class PerGoalQNetwork(nn.Module):
     """One Nature-CNN DQN per goal, for one value function (paper preset)."""
 
     num_heads = 1
+
+    @staticmethod
+    def view(obs: torch.Tensor) -> torch.Tensor:
+        return obs
 
     def __init__(self):
         super().__init__()
@@ -343,9 +352,10 @@ def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
                          torch.full_like(goal_reward, r.rbar_min))
     reward = torch.where(terminal, reward, torch.full_like(reward, r.step))
     with torch.no_grad():
-        q_next = learner.target(next_obs, rows, goals)  # [R, heads, A]
+        next_view = learner.net.view(next_obs)
+        q_next = learner.target(next_view, rows, goals)  # [R, heads, A]
         if config.double_dqn:
-            best = learner.net(next_obs, rows, goals).argmax(-1, keepdim=True)
+            best = learner.net(next_view, rows, goals).argmax(-1, keepdim=True)
             v_next = q_next.gather(-1, best).squeeze(-1)
         else:
             v_next = q_next.amax(-1)
@@ -419,6 +429,8 @@ def save_run(run_dir: str, config: DQNConfig, learners: list[Learner], replay: R
              "optimizer.safetensors": lambda p: save_file(optim, p)}
     if replay is not None:
         files["replay.safetensors"] = lambda p: save_numpy(replay.arrays(), p)
+    elif os.path.exists(os.path.join(run_dir, "replay.safetensors")):
+        os.remove(os.path.join(run_dir, "replay.safetensors"))  # a finished run needs none
     digests = {}
     for name, write in files.items():
         path = os.path.join(run_dir, name)
@@ -583,6 +595,7 @@ def _tensorboard(run_dir: str):
 
 METRICS = ["value_functions", "env_steps", "episodes", "updates", "epsilon", "td_loss",
            "q_mean", "train_success", "eval_success_conjunctions", "eval_success_min_task",
+           "eval_min_task",
            "steps_per_s", "wall_s"]
 
 
@@ -699,7 +712,7 @@ def _train_learner(learner: Learner, replay: Replay, config: DQNConfig,
                 done = learner.env_steps >= steps_goal
                 if learner.env_steps - last_eval >= config.eval_every or done:
                     last_eval = learner.env_steps
-                    conj, worst = _evaluate_learner(learner, config)
+                    conj, worst, worst_name = _evaluate_learner(learner, config)
                     learner.finished = worst >= config.target_success and \
                         (conj is None or conj >= 0.99)
                     record({"value_functions": ";".join(learner.names),
@@ -707,10 +720,11 @@ def _train_learner(learner: Learner, replay: Replay, config: DQNConfig,
                             "updates": learner.updates, "epsilon": round(eps, 4),
                             "td_loss": loss_v, "q_mean": q_v, "train_success": train_success,
                             "eval_success_conjunctions": "" if conj is None else conj,
-                            "eval_success_min_task": worst, "steps_per_s": round(rate, 1),
+                            "eval_success_min_task": worst, "eval_min_task": worst_name,
+                            "steps_per_s": round(rate, 1),
                             "wall_s": round(wall(), 1)})
                     log(f"{label}: {learner.env_steps:,} env steps, {learner.updates:,} updates,"
-                        f" worst task success {worst:.3f}"
+                        f" worst task success {worst:.3f} ({worst_name})"
                         + ("" if conj is None else f", conjunctions {conj:.3f}"))
                 if learner.env_steps - last_ckpt >= config.checkpoint_every or learner.finished:
                     last_ckpt = learner.env_steps
@@ -720,29 +734,41 @@ def _train_learner(learner: Learner, replay: Replay, config: DQNConfig,
             raise
 
 
-def _evaluate_learner(learner: Learner, config: DQNConfig) -> tuple[float | None, float]:
-    """Worst success over the learner's own tasks (a primitive's, or "any object" for MAX and
-    MIN, acting on that value function alone); and the 18 conjunctions' mean success when
-    this learner holds all 11 value functions."""
-    from goalgebra.algebra import CONJUNCTIONS
+def _evaluate_learner(learner: Learner, config: DQNConfig) -> tuple[float | None, float, str]:
+    """Success of the tasks that decide when a learner is done: each primitive's (acting on
+    that value function alone) and MAX's ("any object"); and, when the learner holds all 11
+    value functions, the means over the 18 conjunctions and over the extended tasks, whose
+    negations are where MIN is used. MIN alone ("go to the nearest object") has action gaps
+    too small to be a fair test of its own and is not required.
+
+    Returns (conjunction mean or None, worst of the required tasks, its name)."""
+    from goalgebra.algebra import CONJUNCTIONS, EXTENDED
     from goalgebra.rollout import RoomBatch, evaluate, summarize
     from goalgebra.values import ComposedPolicy, greedy_actions
 
     values = LearnedValues([learner], config.device)
     batch = RoomBatch(min(32, config.eval_episodes), **config.room())
-    worst = 1.0
+    scores: dict[str, float] = {}
     for name in learner.names:
+        if name == "MIN" and len(learner.names) > 1:
+            continue
+
         def policy(obs, present, name=name):
             return greedy_actions(values(obs)[name], present).numpy()
+
         task = name if name in PRIMITIVES else ANY_OBJECT
-        episodes = batch.run(policy, task, config.eval_episodes, seed=EVAL_SEED)
-        worst = min(worst, summarize(episodes)["success"])
+        scores[name] = summarize(batch.run(policy, task, config.eval_episodes,
+                                           seed=EVAL_SEED))["success"]
     conj = None
     if set(learner.names) == set(VALUE_FUNCTIONS):
-        conj = evaluate(lambda t: ComposedPolicy(values, t), CONJUNCTIONS, config.eval_episodes,
-                        seed=EVAL_SEED, num_envs=min(32, config.eval_episodes),
-                        **config.room())["mean_success"]
-    return conj, worst
+        def composed(tasks):
+            return evaluate(lambda t: ComposedPolicy(values, t), tasks, config.eval_episodes,
+                            seed=EVAL_SEED, num_envs=min(32, config.eval_episodes),
+                            **config.room())["mean_success"]
+        conj = composed(CONJUNCTIONS)
+        scores["extended tasks (mean)"] = composed(EXTENDED)
+    worst_name = min(scores, key=scores.get)
+    return conj, scores[worst_name], worst_name
 
 
 def _append_metrics(run_dir: str, row: dict, writer) -> None:

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -49,7 +50,7 @@ def test_short_training_run_learns_the_small_room(small_run):
     report = evaluate(lambda t: ComposedPolicy(values, t), CONJUNCTIONS, episodes=30, seed=0,
                       **config.room())
     assert report["mean_success"] >= 0.9, report["mean_success"]
-    rows = open(os.path.join(run, "metrics.csv")).read().splitlines()
+    rows = Path(run, "metrics.csv").read_text().splitlines()
     assert rows[0].startswith("value_functions,env_steps")
     assert len(rows) >= 2
 
@@ -92,7 +93,7 @@ def test_interrupted_run_resumes_without_losing_progress(tmp_path):
         train(config, run, **QUIET)
     resumed = train(config, run, resume=True, **QUIET)
     assert resumed[0].env_steps == 3_200 and resumed[0].updates > updates
-    rows = open(os.path.join(run, "metrics.csv")).read().splitlines()[1:]
+    rows = Path(run, "metrics.csv").read_text().splitlines()[1:]
     assert [int(r.split(",")[1]) for r in rows] == [1_600, 3_200]
 
 
@@ -100,7 +101,7 @@ def _corrupt(run, tmp_path, how):
     broken = tmp_path / how
     broken.mkdir()
     for name in os.listdir(run):
-        (broken / name).write_bytes(open(os.path.join(run, name), "rb").read())
+        (broken / name).write_bytes(Path(run, name).read_bytes())
     model = broken / "model.safetensors"
     if how == "truncated":
         model.write_bytes(model.read_bytes()[:1000])
