@@ -33,9 +33,10 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=300_000)
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--rbar-min", type=float, default=-0.1)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--out", default="runs/bench")
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     rows = []
     for seed in args.seeds:
         tag = "" if args.rbar_min == -0.1 else f"-rbar{args.rbar_min:g}"

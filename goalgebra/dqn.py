@@ -141,22 +141,24 @@ def egocentric(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     the agent at the centre facing up (row 0 is farthest ahead). Moving and turning act the
     same everywhere in this frame, so what is learned in one place holds in all of them."""
     b, w, h, _ = obs.shape
+    dev = obs.device
     codes, colors = obs[..., 0].long(), obs[..., 1].long()
     agent = torch.argmax((codes == AGENT_CODE).view(b, -1).int(), dim=1)
     ax, ay = agent // h, agent % h
-    d = obs.view(b, -1, 3)[torch.arange(b), agent, 2].long()
+    d = obs.reshape(b, -1, 3)[torch.arange(b, device=dev), agent, 2].long()
     reach = w - 2
-    ahead = torch.arange(reach, -reach - 1, -1)[:, None]  # rows: distance ahead
-    side = torch.arange(-reach, reach + 1)[None, :]  # columns: distance to the right
-    fx, fy = _DIR[d, 0][:, None, None], _DIR[d, 1][:, None, None]
+    ahead = torch.arange(reach, -reach - 1, -1, device=dev)[:, None]  # rows: distance ahead
+    side = torch.arange(-reach, reach + 1, device=dev)[None, :]  # columns: to the right
+    dirs = _DIR.to(dev)
+    fx, fy = dirs[d, 0][:, None, None], dirs[d, 1][:, None, None]
     x = ax[:, None, None] + ahead * fx - side * fy
     y = ay[:, None, None] + ahead * fy + side * fx
     inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
     xi, yi = x.clamp(0, w - 1), y.clamp(0, h - 1)
-    rows = torch.arange(b)[:, None, None]
+    rows = torch.arange(b, device=dev)[:, None, None]
     cell_codes, cell_colors = codes[rows, xi, yi], colors[rows, xi, yi]
     wall = ~inside | (cell_codes == OBJECT_TO_IDX["wall"])
-    kind = torch.where(inside, _KIND_OF_CELL[cell_codes, cell_colors], -1)
+    kind = torch.where(inside, _KIND_OF_CELL.to(dev)[cell_codes, cell_colors], -1)
     return wall, kind
 
 
