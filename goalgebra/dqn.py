@@ -3,12 +3,13 @@
 Two presets, one training loop (read top to bottom: config, observations, networks, replay,
 update, loop):
 
-- ``default``: one network shared across goals and value functions. The goal is an input (the
-  cells holding objects of the goal's kind, colour and type are marked), the output is
-  Q(s, g, .) for all 11 value functions at once. Every sampled transition is relabelled for
+- ``default``: one network shared across goals and value functions. Its input is the room
+  seen from the agent (walls, objects, and the objects of the goal's kind, on an egocentric
+  grid) with the goal's colour and type; its output is Q(s, g, .) for all 11 value functions
+  at once. Every sampled transition is relabelled for
   every goal present in its room and for all 11 tasks: the goal-oriented reward depends only
   on which goal was reached, so this is exact off-policy learning. Double DQN, Polyak-averaged
-  target, gamma 0.95, vectorised rooms, the compact symbolic observation. Each head is learned
+  target, gamma 0.95, rooms stepped together, the symbolic observation. Each head is learned
   from its own rewards; the identity Q_task = Q_MAX / Q_MIN is not used.
 - ``paper``: Appendix B of the paper. 84 x 84 RGB input; each value function is learned on
   its own, by a separate Nature-CNN DQN per goal; Adam 1e-3, batch 256, hard target copy every
