@@ -114,7 +114,13 @@ def cmd_follow(args) -> None:
 
     from goalgebra.env import PickUpObjEnv
 
-    expr = satisfiable(parse_mission(args.mission))
+    if args.model:
+        translator, _ = _translator(args.model)
+        text, prob = translator.translate(args.mission)
+        print(f"translated: {text} (probability {prob:.3f})")
+        expr = satisfiable(parse(text))
+    else:
+        expr = satisfiable(parse_mission(args.mission))
     if args.gif and not os.path.isdir(os.path.dirname(os.path.abspath(args.gif))):
         raise UsageError(f"cannot write {args.gif}: its folder does not exist")
     from goalgebra.values import ComposedPolicy
@@ -231,6 +237,61 @@ def cmd_table(args) -> None:
                                  args.episodes, paper_mean, paper_std])
 
 
+def _translator(model: str):
+    from goalgebra.finetune import load_translator
+    from goalgebra.translator import Translator, load_seq2seq
+
+    if model == "minilm":
+        return Translator(*load_seq2seq("minilm"), well_formed=True), {"model": "minilm"}
+    return load_translator(model)
+
+
+def cmd_finetune(args) -> None:
+    import torch
+
+    from goalgebra.finetune import (
+        FinetuneConfig,
+        finetune,
+        load_translator,
+        make_optimizer,
+        save_translator,
+        truth_of,
+    )
+    from goalgebra.translator import Translator, load_seq2seq
+
+    truth = truth_of(args.mission)
+    if os.path.exists(os.path.join(args.out, "translator.json")) and args.out != args.from_:
+        raise UsageError(f"{args.out} already holds a translator; choose another --out")
+    config = FinetuneConfig(feedback=args.feedback, update=args.update, seed=args.seed,
+                            max_steps=args.max_steps, check_every=args.check_every,
+                            solved_by=args.solved_by, num_distractors=args.distractors)
+    torch.manual_seed(args.seed)
+    if args.from_:
+        translator, source = load_translator(args.from_)
+    else:
+        model, tokenizer = load_seq2seq(args.model, args.init)
+        translator = Translator(model, tokenizer, args.grammar,
+                                well_formed=args.update == "default")
+        source = {"model": args.model, "init": args.init, "history": []}
+    values, _ = _values(args)
+    result = finetune(translator, make_optimizer(translator, config.lr), args.mission, truth,
+                      values, config, log=(lambda _: None) if args.quiet else print)
+    state = "solved" if result["solved"] else "not solved"
+    print(f"{state} in {result['steps']} steps ({result['samples']} samples): "
+          f"'{result['checks'][-1]['greedy']}' for '{args.mission}'")
+    source.setdefault("history", []).append({"mission": args.mission, "truth": truth,
+                                             **{k: result[k] for k in ("solved", "steps",
+                                                                       "samples")}})
+    save_translator(translator, args.out, source)
+    print(f"translator saved in {args.out}")
+
+
+def cmd_translate(args) -> None:
+    translator, _ = _translator(args.model)
+    text, prob = translator.translate(args.mission)
+    print(f"{text}\t{prob:.4f}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="goalgebra", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -261,7 +322,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--room-size", type=_positive, default=7)
     p.add_argument("--seed", type=_count, default=0)
     p.add_argument("--gif", metavar="FILE", help="save the episode as an animated GIF")
+    p.add_argument("--model", metavar="DIR", help="a fine-tuned translator (default: read the "
+                   "mission with the mission grammar)")
     p.set_defaults(command_fn=cmd_follow)
+
+    p = sub.add_parser("finetune", help="fine-tune the translator on a mission with RL")
+    p.add_argument("--mission", required=True)
+    p.add_argument("--feedback", default="logic", choices=["logic", "env"])
+    p.add_argument("--update", default="default", choices=["default", "paper"])
+    p.add_argument("--init", default="pretrained", choices=["pretrained", "random"])
+    p.add_argument("--model", default="minilm", help="minilm, or a Hugging Face name or folder")
+    p.add_argument("--grammar", default="conjunctive", choices=["conjunctive", "extended"])
+    p.add_argument("--policy", default="exact", choices=["exact", "learned"])
+    p.add_argument("--run", metavar="DIR", help="the value functions of --policy learned")
+    p.add_argument("--from", dest="from_", metavar="MODEL_DIR",
+                   help="continue from an earlier fine-tuned translator (tasks in series)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--seed", type=_count, default=0)
+    p.add_argument("--max-steps", type=_positive, default=1000)
+    p.add_argument("--check-every", type=_positive, default=10,
+                   help="steps between solved checks (the paper: 100)")
+    p.add_argument("--solved-by", default="rollouts", choices=["rollouts", "equivalence"])
+    p.add_argument("--distractors", type=_count, default=1)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(command_fn=cmd_finetune)
+
+    p = sub.add_parser("translate", help="the greedy expression of a mission and its probability")
+    p.add_argument("mission")
+    p.add_argument("--model", required=True, metavar="DIR", help="a fine-tuned translator, or "
+                   "minilm for the untrained one")
+    p.set_defaults(command_fn=cmd_translate)
 
     p = sub.add_parser("train-values", help="learn the 11 value functions with deep Q-learning")
     p.add_argument("--run", metavar="DIR", required=True, help="folder for checkpoints, metrics")
@@ -290,7 +380,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         args.command_fn(args)
-    except (UsageError, AlgebraError, ValueError, CheckpointError) as error:
+    except (UsageError, AlgebraError, ValueError, CheckpointError, OSError) as error:
         print(f"goalgebra: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

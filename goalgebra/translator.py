@@ -121,16 +121,56 @@ class AlgebraVocabulary:
         return self.tokens.index(END)
 
 
+def well_formed_next(tokens: tuple[str, ...], prefix: list[int], max_tokens: int) -> list[bool]:
+    """Which algebra tokens may follow ``prefix`` so that the expression can still be completed
+    within ``max_tokens`` tokens: operands where an operand is due, operators, ``)`` or the end
+    where one is complete."""
+    depth, operand_due = 0, True
+    for t in prefix:
+        word = tokens[t]
+        if word == "(":
+            depth += 1
+        elif word == ")":
+            depth -= 1
+        elif word in ("and", "or"):
+            operand_due = True
+        elif word != "not":
+            operand_due = False
+    left = max_tokens - len(prefix) - 1  # tokens left after the next one
+
+    def completable(due: bool, open_: int) -> bool:
+        return (1 if due else 0) + open_ <= left
+
+    allowed = []
+    for word in tokens:
+        if operand_due:
+            if word in ("not", "("):
+                ok = completable(True, depth + (word == "("))
+            else:
+                ok = word not in ("and", "or", ")", END) and completable(False, depth)
+        elif word in ("and", "or"):
+            ok = completable(True, depth)
+        elif word == ")":
+            ok = depth > 0 and completable(False, depth - 1)
+        else:
+            ok = word == END and depth == 0
+        allowed.append(ok)
+    return allowed
+
+
 class Translator:
-    """A seq2seq model constrained to the algebra's tokens."""
+    """A seq2seq model constrained to the algebra's tokens; with ``well_formed`` also to
+    prefixes of well-formed expressions (the paper decodes over all algebra tokens and gives
+    an invalid expression reward -1)."""
 
     def __init__(self, model, tokenizer, grammar: str = "conjunctive",
-                 max_tokens: int | None = None):
+                 max_tokens: int | None = None, well_formed: bool = False):
         # Dropout off for good: the distribution sampled from must be the one updated.
         self.model, self.tokenizer = model.eval(), tokenizer
         self.grammar = grammar
         self.vocab = AlgebraVocabulary.build(tokenizer, grammar)
         self.max_tokens = max_tokens or MAX_TOKENS[grammar]
+        self.well_formed = well_formed
         self.start = model.config.decoder_start_token_id
         if self.start is None:
             raise TranslatorError("the model has no decoder_start_token_id")
@@ -150,10 +190,11 @@ class Translator:
         hidden = self.model.get_encoder()(input_ids=ids, attention_mask=mask).last_hidden_state
         return hidden, mask
 
-    def scores(self, hidden: torch.Tensor, mask: torch.Tensor,
-               prefixes: list[list[int]]) -> torch.Tensor:
-        """Mean subword log-probability of every algebra token after each prefix (algebra
-        token indices so far), ``[N, C]``; ``hidden``/``mask`` hold one row per prefix."""
+    def scores(self, hidden: torch.Tensor, mask: torch.Tensor, prefixes: list[list[int]],
+               reduce: str = "mean") -> torch.Tensor:
+        """Mean (or with ``reduce="sum"`` total) subword log-probability of every algebra
+        token after each prefix (algebra token indices so far), ``[N, C]``; ``hidden`` and
+        ``mask`` hold one row per prefix."""
         v = self.vocab
         rows, starts = [], []
         for prefix in prefixes:
@@ -180,8 +221,16 @@ class Translator:
             total = 0.0
             for j, sid in enumerate(sub):
                 total = total + logp[row, pos + j, sid]
-            out[:, c] = total / len(sub)
+            out[:, c] = total / len(sub) if reduce == "mean" else total
         return out
+
+    def constrained(self, scores: torch.Tensor, prefixes: list[list[int]]) -> torch.Tensor:
+        """Scores with the tokens that cannot follow each prefix set to -inf (well_formed)."""
+        if not self.well_formed:
+            return scores
+        allowed = torch.tensor([well_formed_next(self.vocab.tokens, p, self.max_tokens)
+                                for p in prefixes], device=scores.device)
+        return scores.masked_fill(~allowed, float("-inf"))
 
     @torch.no_grad()
     def sample(self, mission: str, n: int = 1, temperature: float = 1.0, greedy: bool = False,
@@ -194,8 +243,9 @@ class Translator:
             live = [i for i in range(n) if not done[i]]
             if not live:
                 break
-            s = self.scores(hidden.expand(len(live), -1, -1), mask.expand(len(live), -1),
-                            [seqs[i] for i in live])
+            prefixes = [seqs[i] for i in live]
+            s = self.constrained(self.scores(hidden.expand(len(live), -1, -1),
+                                             mask.expand(len(live), -1), prefixes), prefixes)
             if greedy:
                 picks = s.argmax(-1)
             else:
@@ -212,18 +262,31 @@ class Translator:
         the mean entropy of that distribution over the steps taken ``[S]`` (with grad)."""
         hidden, mask = self.encode([mission])
         prefixes = [seq[:t] for seq in seqs for t in range(len(seq))]
-        s = self.scores(hidden.expand(len(prefixes), -1, -1), mask.expand(len(prefixes), -1),
-                        prefixes)
+        s = self.constrained(self.scores(hidden.expand(len(prefixes), -1, -1),
+                                         mask.expand(len(prefixes), -1), prefixes), prefixes)
         logp = torch.log_softmax(s / temperature, dim=-1)
         chosen = torch.tensor([seq[t] for seq in seqs for t in range(len(seq))],
                               device=self.device)
         step_logp = logp.gather(1, chosen[:, None]).squeeze(1)
-        step_entropy = -(logp.exp() * logp).sum(-1)
+        step_entropy = -(logp.exp() * logp.clamp(min=-1e9)).sum(-1)  # 0 * -inf -> 0
         owner = torch.tensor([k for k, seq in enumerate(seqs) for _ in seq], device=self.device)
         total = torch.zeros(len(seqs), device=self.device).index_add(0, owner, step_logp)
         lengths = torch.tensor([len(seq) for seq in seqs], device=self.device).clamp(min=1)
         entropy = torch.zeros(len(seqs), device=self.device).index_add(0, owner, step_entropy)
         return total, entropy / lengths
+
+    def subword_log_prob(self, mission: str, seqs: list[list[int]]) -> torch.Tensor:
+        """Log-probability of each sequence's subwords under the model's own vocabulary, the
+        quantity the paper's cross-entropy loss weights by the reward ``[S]`` (with grad)."""
+        hidden, mask = self.encode([mission])
+        prefixes = [seq[:t] for seq in seqs for t in range(len(seq))]
+        s = self.scores(hidden.expand(len(prefixes), -1, -1), mask.expand(len(prefixes), -1),
+                        prefixes, reduce="sum")
+        chosen = torch.tensor([seq[t] for seq in seqs for t in range(len(seq))],
+                              device=self.device)
+        owner = torch.tensor([k for k, seq in enumerate(seqs) for _ in seq], device=self.device)
+        picked = s.gather(1, chosen[:, None]).squeeze(1)
+        return torch.zeros(len(seqs), device=self.device).index_add(0, owner, picked)
 
     def to_text(self, seq: list[int]) -> str:
         """The expression text of a sequence (the end token dropped)."""

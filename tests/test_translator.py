@@ -155,3 +155,55 @@ def test_the_minilm_path_runs():
     assert 0 < prob <= 1 and all(w in GRAMMARS["conjunctive"] for w in text.split())
     np.testing.assert_allclose(
         torch.softmax(tr.scores(*tr.encode([MISSION]), [[]]), -1).sum().item(), 1.0, rtol=1e-5)
+
+
+def test_finetuning_a_tiny_model_learns_a_first_task(tokenizer):
+    from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, truth_of
+
+    tr = Translator(tiny_bert(tokenizer), tokenizer, well_formed=True)
+    config = FinetuneConfig(feedback="logic", lr=3e-3, max_steps=150, check_every=10,
+                            solved_by="equivalence", check_episodes=10, seed=0)
+    result = finetune(tr, make_optimizer(tr, config.lr), MISSION, truth_of(MISSION),
+                      ExactValues(), config, log=lambda _: None)
+    assert result["solved"], result["checks"][-1]
+    assert result["checks"][0]["step"] == 0 and result["samples"] == 8 * result["steps"]
+
+
+def test_saved_translator_round_trip_and_broken_folders(tokenizer, tmp_path):
+    import subprocess
+    import sys
+
+    from goalgebra.finetune import load_translator, save_translator
+
+    tr = Translator(tiny_bert(tokenizer), tokenizer, well_formed=True)
+    save_translator(tr, str(tmp_path / "t"), {"model": "tiny", "init": "random"})
+    loaded, meta = load_translator(str(tmp_path / "t"))
+    assert loaded.translate(MISSION) == tr.translate(MISSION) and meta["init"] == "random"
+    (tmp_path / "t" / "model.safetensors").write_bytes(b"broken")
+    with pytest.raises(TranslatorError, match="does not load"):
+        load_translator(str(tmp_path / "t"))
+    result = subprocess.run([sys.executable, "-m", "goalgebra.cli", "translate", "--model",
+                             str(tmp_path / "t"), MISSION], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "does not load" in result.stderr.strip().splitlines()[-1]
+
+
+def test_well_formed_prefixes_give_exactly_the_90_conjunctions():
+    from goalgebra.algebra import parse
+    from goalgebra.translator import well_formed_next
+
+    tokens, complete = GRAMMARS["conjunctive"], []
+
+    def walk(prefix):
+        if len(prefix) == 3 or (prefix and tokens[prefix[-1]] == END):
+            complete.append(" ".join(tokens[t] for t in prefix if tokens[t] != END))
+            return
+        for t, ok in enumerate(well_formed_next(tokens, prefix, 3)):
+            if ok:
+                walk(prefix + [t])
+
+    walk([])
+    assert len(complete) == 90 == len(set(complete))
+    for text in complete:
+        parse(text)

@@ -1,0 +1,103 @@
+"""Translator: does a first task get solved within 100 steps, and what does a step cost.
+
+    .venv/bin/python benchmarks/bench_translator.py --seeds 10
+
+For each setting and seed: a fresh pretrained MiniLM encoder-decoder is fine-tuned on
+"pick up the red ball" (exact value functions, 1 distractor) for at most 100 steps, checked
+every 10 steps. Then timings (medians): one training step at 8 samples with logic feedback,
+one greedy translation, one 50-rollout env reward on exact values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from goalgebra.exact import ExactValues
+from goalgebra.feedback import env_reward
+from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, train_step, truth_of
+from goalgebra.rollout import RoomBatch
+from goalgebra.translator import Translator, load_seq2seq
+
+MISSION = "pick up the red ball"
+SETTINGS = [  # (feedback, update, solved_by)
+    ("logic", "default", "equivalence"),
+    ("env", "default", "equivalence"),
+    ("logic", "default", "rollouts"),
+    ("env", "default", "rollouts"),
+    ("logic", "paper", "equivalence"),
+]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", default="benchmarks/results/translator.json")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    values, truth = ExactValues(), truth_of(MISSION)
+    results = {}
+    for feedback, update, solved_by in SETTINGS:
+        runs = []
+        for seed in range(args.seeds):
+            torch.manual_seed(seed)
+            model, tok = load_seq2seq("minilm")
+            tr = Translator(model, tok, well_formed=update == "default")
+            config = FinetuneConfig(feedback=feedback, update=update, seed=seed, max_steps=100,
+                                    check_every=10, solved_by=solved_by)
+            out = finetune(tr, make_optimizer(tr, config.lr), MISSION, truth, values, config,
+                           log=lambda _: None)
+            runs.append({"seed": seed, "solved": out["solved"], "steps": out["steps"],
+                         "greedy": out["checks"][-1]["greedy"]})
+        key = f"{feedback}/{update}/{solved_by}"
+        results[key] = runs
+        solved = [r for r in runs if r["solved"]]
+        print(f"| {key} | {len(solved)}/{len(runs)} | "
+              f"{statistics.median([r['steps'] for r in runs]):.0f} |", flush=True)
+
+    torch.manual_seed(0)
+    model, tok = load_seq2seq("minilm")
+    tr = Translator(model, tok, well_formed=True)
+    config = FinetuneConfig(feedback="logic")
+    optimizer = make_optimizer(tr, config.lr)
+    rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
+    reward_rooms = RoomBatch(50)
+    step_times, update_times = [], []
+    for _ in range(30):  # one training step: sample 8, logic rewards, update
+        t = time.perf_counter()
+        updated = train_step(tr, optimizer, MISSION, truth, values, config, rng, gen,
+                             reward_rooms)
+        (update_times if updated else step_times).append(time.perf_counter() - t)
+    translate_times = []
+    for _ in range(20):
+        t = time.perf_counter()
+        tr.translate(MISSION)
+        translate_times.append(time.perf_counter() - t)
+    rooms = RoomBatch(50)
+    reward_times = {}
+    for text in ("pickup_red and pickup_ball", "pickup_blue and pickup_key"):
+        times = []
+        for seed in range(10):
+            t = time.perf_counter()
+            env_reward(text, truth, values, rooms, 50, seed=seed)
+            times.append(time.perf_counter() - t)
+        reward_times[text] = statistics.median(times)
+    timing = {"train_step_with_update_s": statistics.median(update_times),
+              "train_step_skipped_s": statistics.median(step_times) if step_times else None,
+              "steps_with_update": len(update_times),
+              "greedy_translation_s": statistics.median(translate_times),
+              "env_reward_50_rollouts_s": reward_times, "threads": args.threads}
+    results["timing"] = timing
+    print(json.dumps(timing, indent=2))
+    with open(args.out, "w") as f:
+        json.dump(results, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
