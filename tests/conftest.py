@@ -1,3 +1,7 @@
+import os
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # no model hub: every model here is local
+
 import numpy as np
 import pytest
 from hypothesis import settings
