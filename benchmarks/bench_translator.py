@@ -38,12 +38,18 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--settings", nargs="*", default=None,
+                        help="feedback/update/solved_by keys to run (default: all)")
+    parser.add_argument("--no-timing", action="store_true")
     parser.add_argument("--out", default="benchmarks/results/translator.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     values, truth = ExactValues(), truth_of(MISSION)
     results = {}
     for feedback, update, solved_by in SETTINGS:
+        key = f"{feedback}/{update}/{solved_by}"
+        if args.settings is not None and key not in args.settings:
+            continue
         runs = []
         for seed in range(args.seeds):
             torch.manual_seed(seed)
@@ -55,12 +61,14 @@ def main() -> None:
                            log=lambda _: None)
             runs.append({"seed": seed, "solved": out["solved"], "steps": out["steps"],
                          "greedy": out["checks"][-1]["greedy"]})
-        key = f"{feedback}/{update}/{solved_by}"
         results[key] = runs
         solved = [r for r in runs if r["solved"]]
         print(f"| {key} | {len(solved)}/{len(runs)} | "
               f"{statistics.median([r['steps'] for r in runs]):.0f} |", flush=True)
 
+    if args.no_timing:
+        _write(args.out, results)
+        return
     torch.manual_seed(0)
     model, tok = load_seq2seq("minilm")
     tr = Translator(model, tok, well_formed=True)
@@ -95,7 +103,11 @@ def main() -> None:
               "env_reward_50_rollouts_s": reward_times, "threads": args.threads}
     results["timing"] = timing
     print(json.dumps(timing, indent=2))
-    with open(args.out, "w") as f:
+    _write(args.out, results)
+
+
+def _write(path: str, results: dict) -> None:
+    with open(path, "w") as f:
         json.dump(results, f, indent=2)
 
 
