@@ -207,3 +207,28 @@ def test_well_formed_prefixes_give_exactly_the_90_conjunctions():
     assert len(complete) == 90 == len(set(complete))
     for text in complete:
         parse(text)
+
+
+def test_finetune_translate_and_follow_cli(tiny_t5_dir, tmp_path):
+    import subprocess
+    import sys
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "goalgebra.cli", *args],
+                              capture_output=True, text=True, timeout=300)
+
+    out = str(tmp_path / "ft")
+    result = cli("finetune", "--mission", MISSION, "--model", tiny_t5_dir, "--out", out,
+                 "--max-steps", "3", "--check-every", "3", "--quiet")
+    assert result.returncode == 0, result.stderr
+    assert "in 3 steps (24 samples)" in result.stdout or "in 0 steps" in result.stdout
+    again = cli("finetune", "--mission", MISSION, "--model", tiny_t5_dir, "--out", out)
+    assert again.returncode == 2 and "already holds a translator" in again.stderr
+    more = cli("finetune", "--mission", "pick up the blue key", "--from", out, "--out", out,
+               "--max-steps", "2", "--check-every", "2", "--quiet")
+    assert more.returncode == 0, more.stderr
+    translated = cli("translate", "--model", out, MISSION)
+    assert translated.returncode == 0 and "\t" in translated.stdout
+    followed = cli("follow", MISSION, "--model", out)
+    assert followed.returncode in (0, 2), followed.stderr  # 2: an unsatisfiable translation
+    assert "Traceback" not in followed.stderr
