@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 import torch.nn.functional as F
-from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
+from minigrid.core.constants import OBJECT_TO_IDX
 from safetensors import SafetensorError
 from safetensors.numpy import load_file as load_numpy
 from safetensors.numpy import save_file as save_numpy
@@ -47,7 +47,7 @@ from goalgebra.algebra import (
     TYPES,
     VALUE_FUNCTIONS,
 )
-from goalgebra.env import AGENT_CODE, NO_GOAL, PickUpObjEnv, Rewards
+from goalgebra.env import AGENT_CODE, GOAL_OF_CELL, NO_GOAL, PickUpObjEnv, Rewards
 from goalgebra.exact import NUM_ACTIONS
 
 # --- configuration -------------------------------------------------------------------------
@@ -125,11 +125,7 @@ TASK_ACCEPTS = torch.tensor([[bool(PRIMITIVE_MASKS[v] >> g & 1) if v in PRIMITIV
 
 # --- observations --------------------------------------------------------------------------
 
-# Each cell's goal index (colour x type), -1 where there is no object, from (code, colour).
-_KIND_OF_CELL = torch.full((256, 256), -1, dtype=torch.long)
-for _ti, _t in enumerate(TYPES):
-    for _c, _code in COLOR_TO_IDX.items():
-        _KIND_OF_CELL[OBJECT_TO_IDX[_t], _code] = COLORS.index(_c) * len(TYPES) + _ti
+_KIND_OF_CELL = torch.from_numpy(GOAL_OF_CELL)  # [object code, colour code] -> goal, or -1
 GOAL_ATTRIBUTES = torch.zeros(NUM_GOALS, len(COLORS) + len(TYPES))  # colour and type one-hot
 for _g in range(NUM_GOALS):
     GOAL_ATTRIBUTES[_g, _g // len(TYPES)] = 1

@@ -78,6 +78,18 @@ def goal_of_object(obj) -> int:
     return GOALS.index((obj.color, obj.type))
 
 
+def _goal_of_cell() -> np.ndarray:
+    table = np.full((256, 256), NO_GOAL, dtype=np.int64)
+    for g, (color, type_) in enumerate(GOALS):
+        table[OBJECT_TO_IDX[type_], COLOR_TO_IDX[color]] = g
+    return table
+
+
+GOAL_OF_CELL = _goal_of_cell()
+"""Goal index of a cell of the symbolic encoding, ``GOAL_OF_CELL[object code, colour code]``;
+NO_GOAL where the cell holds no object (empty, wall, agent)."""
+
+
 class PickUpObjEnv(RoomGridLevel):
     """
     ## Description
@@ -214,7 +226,7 @@ class PickUpObjEnv(RoomGridLevel):
             reached.add(cell)
             x, y = cell
             stack += [(x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)]
-        is_object = (codes >= OBJECT_TO_IDX["key"]) & (codes <= OBJECT_TO_IDX["box"])
+        is_object = GOAL_OF_CELL[codes, self._static[..., 1]] != NO_GOAL
         objects = zip(*np.nonzero(is_object), strict=True)
         return all({(x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)} & reached for x, y in objects)
 

@@ -20,15 +20,13 @@ from functools import lru_cache
 
 import numpy as np
 import torch
-from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
+from minigrid.core.constants import OBJECT_TO_IDX
 
-from goalgebra.algebra import NUM_GOALS, PRIMITIVE_MASKS, TYPES, VALUE_FUNCTIONS, goal_index
-from goalgebra.env import AGENT_CODE, PAPER_REWARDS, Rewards
+from goalgebra.algebra import NUM_GOALS, PRIMITIVE_MASKS, VALUE_FUNCTIONS
+from goalgebra.env import AGENT_CODE, GOAL_OF_CELL, NO_GOAL, PAPER_REWARDS, Rewards
 
 NUM_ACTIONS = 7
 LEFT, RIGHT, FORWARD, PICKUP = 0, 1, 2, 3
-_OBJECT_CODES = {OBJECT_TO_IDX[t]: t for t in TYPES}
-_COLOR_CODES = {i: c for c, i in COLOR_TO_IDX.items()}
 _DIRS = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)])  # minigrid's DIR_TO_VEC
 
 
@@ -61,15 +59,15 @@ def layout_steps(grids: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     codes = grids[..., 0].reshape(n, -1)
     colors = grids[..., 1].reshape(n, -1)
     free = (codes == OBJECT_TO_IDX["empty"]) | (codes == AGENT_CODE)
-    is_object = (codes >= min(_OBJECT_CODES)) & (codes <= max(_OBJECT_CODES))
+    goals = GOAL_OF_CELL[codes, colors]
+    is_object = goals != NO_GOAL
     counts = is_object.sum(axis=1)
     objects = np.full((n, counts.max()), -1)  # object cells, padded with -1 (faced by none)
     kinds = []
     for i in range(n):
         cells = np.flatnonzero(is_object[i])
         objects[i, :len(cells)] = cells
-        kinds.append(np.array([goal_index(_COLOR_CODES[colors[i, c]], _OBJECT_CODES[codes[i, c]])
-                               for c in cells.tolist()], dtype=np.int64))
+        kinds.append(goals[i, cells])
     standing = free[:, cell][:, None, :]  # [N, 1, S]
     forward = np.where(free[:, front], ahead, np.arange(len(cell)))  # [N, S]
     num_states, num_objects = len(cell), objects.shape[1]

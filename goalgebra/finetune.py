@@ -167,8 +167,10 @@ def load_translator(folder: str) -> tuple[Translator, dict]:
         raise TranslatorError(f"{folder} is not a saved translator (no translator.json)") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise TranslatorError(f"{meta_path} is corrupt: {error}") from None
-    model, tokenizer = load_seq2seq(meta.get("model", "minilm"), init="random") \
-        if meta.get("model") == "minilm" else _from_folder(folder)
+    if meta.get("model") == "minilm":  # the architecture from the package, weights from here
+        model, tokenizer = load_seq2seq("minilm", init="random")
+    else:
+        model, tokenizer = _from_folder(folder)
     try:
         load_model(model, os.path.join(folder, "model.safetensors"), strict=True)
     except (SafetensorError, RuntimeError, OSError) as error:
