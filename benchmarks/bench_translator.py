@@ -41,6 +41,11 @@ def main() -> None:
     parser.add_argument("--settings", nargs="*", default=None,
                         help="feedback/update/solved_by keys to run (default: all)")
     parser.add_argument("--no-timing", action="store_true")
+    parser.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder"])
+    parser.add_argument("--distinct", action="store_true",
+                        help="decode no operand twice (x and x = x)")
+    parser.add_argument("--lr", type=float, default=FinetuneConfig.lr)
+    parser.add_argument("--entropy-bonus", type=float, default=FinetuneConfig.entropy_bonus)
     parser.add_argument("--out", default="benchmarks/results/translator.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -54,10 +59,11 @@ def main() -> None:
         for seed in range(args.seeds):
             torch.manual_seed(seed)
             model, tok = load_seq2seq("minilm")
-            tr = Translator(model, tok, well_formed=update == "default")
+            tr = Translator(model, tok, well_formed=update == "default", distinct=args.distinct)
             config = FinetuneConfig(feedback=feedback, update=update, seed=seed, max_steps=100,
-                                    check_every=10, solved_by=solved_by)
-            out = finetune(tr, make_optimizer(tr, config.lr), MISSION, truth, values, config,
+                                    check_every=10, solved_by=solved_by, frozen=args.frozen,
+                                    lr=args.lr, entropy_bonus=args.entropy_bonus)
+            out = finetune(tr, make_optimizer(tr, config), MISSION, truth, values, config,
                            log=lambda _: None)
             runs.append({"seed": seed, "solved": out["solved"], "steps": out["steps"],
                          "greedy": out["checks"][-1]["greedy"]})
@@ -72,8 +78,8 @@ def main() -> None:
     torch.manual_seed(0)
     model, tok = load_seq2seq("minilm")
     tr = Translator(model, tok, well_formed=True)
-    config = FinetuneConfig(feedback="logic")
-    optimizer = make_optimizer(tr, config.lr)
+    config = FinetuneConfig(feedback="logic", frozen=args.frozen)
+    optimizer = make_optimizer(tr, config)
     rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
     reward_rooms = RoomBatch(50)
     step_times, update_times = [], []

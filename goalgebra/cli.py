@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+from dataclasses import asdict
 
 from goalgebra.algebra import (
     TASK_SETS,
@@ -264,7 +265,8 @@ def cmd_finetune(args) -> None:
         raise UsageError(f"{args.out} already holds a translator; choose another --out")
     config = FinetuneConfig(feedback=args.feedback, update=args.update, seed=args.seed,
                             max_steps=args.max_steps, check_every=args.check_every,
-                            solved_by=args.solved_by, num_distractors=args.distractors)
+                            solved_by=args.solved_by, num_distractors=args.distractors,
+                            frozen=args.frozen)
     torch.manual_seed(args.seed)
     if args.from_:
         translator, source = load_translator(args.from_)
@@ -274,7 +276,7 @@ def cmd_finetune(args) -> None:
                                 well_formed=args.update == "default")
         source = {"model": args.model, "init": args.init, "history": []}
     values, _ = _values(args)
-    result = finetune(translator, make_optimizer(translator, config.lr), args.mission, truth,
+    result = finetune(translator, make_optimizer(translator, config), args.mission, truth,
                       values, config, log=(lambda _: None) if args.quiet else print)
     state = "solved" if result["solved"] else "not solved"
     print(f"{state} in {result['steps']} steps ({result['samples']} samples): "
@@ -286,6 +288,47 @@ def cmd_finetune(args) -> None:
     print(f"translator saved in {args.out}")
 
 
+def cmd_serial(args) -> None:
+    import torch
+
+    from goalgebra.experiments import SerialConfig, load_trials, run_serial, summarize
+    from goalgebra.finetune import FinetuneConfig
+
+    torch.set_num_threads(args.threads)
+    tune = FinetuneConfig(feedback=args.feedback, solved_by=args.solved_by,
+                          check_episodes=0 if args.solved_by == "equivalence" else 100,
+                          check_every=args.check_every, max_steps=args.max_steps,
+                          on_equal=args.on_equal, lr=args.lr, entropy_bonus=args.entropy_bonus,
+                          num_distractors=args.distractors)
+    config = SerialConfig(design=args.design, init=args.init, trials=args.trials,
+                          tasks=args.tasks, grammar=args.grammar,
+                          extended_tasks=args.extended_tasks, rehearsal=args.rehearsal,
+                          seed=args.seed,
+                          repeat_prior=args.repeat_prior, finetune=tune)
+    old = os.path.join(args.out, "config.json")
+    if os.path.exists(old) and load_trials(args.out):
+        with open(old) as f:
+            if json.load(f) != json.loads(json.dumps(asdict(config))):
+                raise UsageError(f"{args.out} holds trials of another configuration; "
+                                 "choose another --out")
+    values, _ = _values(args)
+    records = run_serial(config, args.out, values, log=(lambda _: None) if args.quiet else print)
+    summary = summarize(records)
+    with open(os.path.join(args.out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    print(json.dumps({k: summary[k] for k in ("trials", "mean_steps_per_task", "task2_reduction",
+                                              "last_reduction", "solved_at_zero_after_third",
+                                              "zero_shot_final", "unsolved")}))
+    print(f"trials, summary and config in {args.out}")
+
+
+def cmd_plot(args) -> None:
+    from goalgebra.plots import plot_serial
+
+    plot_serial(args.runs, args.out)
+    print(f"figure in {args.out}, its numbers in {os.path.splitext(args.out)[0]}.csv")
+
+
 def cmd_translate(args) -> None:
     translator, _ = _translator(args.model)
     text, prob = translator.translate(args.mission)
@@ -295,6 +338,39 @@ def cmd_translate(args) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="goalgebra", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("serial", help="the 18 tasks learned in series: steps and zero-shot")
+    p.add_argument("--design", default="copy", choices=["copy", "mix", "seq2seq"])
+    p.add_argument("--init", default="pretrained", choices=["pretrained", "random"])
+    p.add_argument("--feedback", default="logic", choices=["logic", "env"])
+    p.add_argument("--policy", default="exact", choices=["exact", "learned"])
+    p.add_argument("--run", metavar="DIR", help="the value functions of --policy learned")
+    p.add_argument("--trials", type=_positive, default=5)
+    p.add_argument("--tasks", type=_count, default=18, help="conjunctions in the series")
+    p.add_argument("--grammar", default="conjunctive", choices=["conjunctive", "extended"],
+                   help="extended: then learn --extended-tasks of the extended missions and "
+                        "read the others zero-shot")
+    p.add_argument("--extended-tasks", type=_count, default=5)
+    p.add_argument("--rehearsal", action="store_true",
+                   help="each step also trains on one earlier task of the series")
+    p.add_argument("--seed", type=_count, default=0)
+    p.add_argument("--max-steps", type=_positive, default=200, help="per task")
+    p.add_argument("--check-every", type=_positive, default=1)
+    p.add_argument("--solved-by", default="equivalence", choices=["rollouts", "equivalence"])
+    p.add_argument("--on-equal", default="entropy", choices=["skip", "entropy"])
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--entropy-bonus", type=float, default=0.05)
+    p.add_argument("--repeat-prior", type=float, default=10.0)
+    p.add_argument("--distractors", type=_count, default=1)
+    p.add_argument("--threads", type=_positive, default=1)
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(command_fn=cmd_serial)
+
+    p = sub.add_parser("plot", help="figures of serial runs: zero-shot and steps per task")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    p.add_argument("--out", default="serial.png", metavar="FILE")
+    p.set_defaults(command_fn=cmd_plot)
 
     p = sub.add_parser("parse", help="canonical form, goal set and mission of an expression")
     p.add_argument("expression")
@@ -344,6 +420,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="steps between solved checks (the paper: 100)")
     p.add_argument("--solved-by", default="rollouts", choices=["rollouts", "equivalence"])
     p.add_argument("--distractors", type=_count, default=1)
+    p.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder"],
+                   help="parameters kept as initialised (default: embeddings; with "
+                        "--update paper: none)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(command_fn=cmd_finetune)
 

@@ -5,9 +5,10 @@ mission. Two updates:
 
 - ``paper``: the paper's loss, one sample per step, its subword cross-entropy weighted by its
   reward, -r * sum log p(subwords), AdamW 1e-4.
-- ``default``: REINFORCE over the algebra-token distribution with a batch-mean baseline:
-  8 samples per step, advantage = r - mean(r), no update when all rewards are equal (nothing
-  to learn from), an entropy bonus so that a solved task does not collapse the policy.
+- ``default``: REINFORCE over the algebra-token distribution with a batch baseline:
+  8 samples per step, advantage = (r - mean(r)) / std(r), no update when all rewards are
+  equal (nothing to learn from), an entropy bonus so that a solved task does not collapse the
+  policy; with env feedback all samples of a step are rolled out in the same rooms.
 
 A task is solved when the composed policy of the greedy expression succeeds in >= 95 of 100
 rollouts, checked at step 0 and every ``check_every`` steps (the paper checks every 100). With
@@ -29,7 +30,7 @@ import torch
 from goalgebra.algebra import AlgebraError, Expr, canonical, equivalent, parse
 from goalgebra.feedback import env_reward, logic_reward
 from goalgebra.rollout import RoomBatch
-from goalgebra.translator import Translator, TranslatorError, load_seq2seq
+from goalgebra.translator import FROZEN, AlgebraDecoder, Translator, TranslatorError, load_seq2seq
 from goalgebra.values import ComposedPolicy, ValueFunctions
 
 
@@ -48,9 +49,15 @@ class FinetuneConfig:
     rollouts: int = 50  # per env reward
     solved_by: str = "rollouts"  # rollouts (the paper's check) | equivalence (stricter)
     num_distractors: int = 1
+    on_equal: str = "skip"  # all rewards equal: skip | entropy (failed alike: entropy step)
+    frozen: str | None = None  # none | embeddings | encoder; None: see make_optimizer
     seed: int = 0
 
     def __post_init__(self):
+        if self.on_equal not in ("skip", "entropy"):
+            raise ValueError(f"on_equal must be skip or entropy, not {self.on_equal!r}")
+        if self.frozen not in (None,) + FROZEN:
+            raise ValueError(f"frozen must be one of {', '.join(FROZEN)}, not {self.frozen!r}")
         if self.feedback not in ("logic", "env"):
             raise ValueError(f"feedback must be logic or env, not {self.feedback!r}")
         if self.update not in ("default", "paper"):
@@ -67,6 +74,8 @@ def solved(translator: Translator, mission: str, truth: str | Expr, values: Valu
         expr = parse(text)
     except AlgebraError:
         return False, text, 0
+    if config.solved_by == "equivalence" and config.check_episodes == 0:
+        return equivalent(expr, truth), text, 0  # no rollouts wanted: the goal set decides
     episodes = rooms.run(ComposedPolicy(values, expr), truth, config.check_episodes, seed)
     wins = sum(e.success for e in episodes)
     if config.solved_by == "equivalence":
@@ -79,42 +88,62 @@ def train_step(translator: Translator, optimizer: torch.optim.Optimizer, mission
                truth: str | Expr, values: ValueFunctions, config: FinetuneConfig,
                rng: np.random.Generator, gen: torch.Generator, reward_rooms: RoomBatch) -> bool:
     """Sample, reward, update; returns whether an update was made."""
-    seqs = translator.sample(mission, config.samples, config.temperature, generator=gen)
-    texts = [translator.to_text(s) for s in seqs]
-    if config.feedback == "logic":
-        rewards = [logic_reward(t, truth) for t in texts]
-    else:
-        rewards = [env_reward(t, truth, values, reward_rooms, config.rollouts,
-                              seed=int(rng.integers(2**31))) for t in texts]
+    if config.update == "paper":
+        seqs = translator.sample(mission, 1, config.temperature, generator=gen)
+    else:  # the passes that draw the samples also give their log-probabilities
+        seqs, logp, entropy = translator.sample_scored(mission, config.samples,
+                                                       config.temperature, generator=gen)
+    rewards = step_rewards([translator.to_text(q) for q in seqs], truth, values, config,
+                           reward_rooms, seed=int(rng.integers(2**31)))
     r = torch.tensor(rewards)
     if config.update == "paper":
         loss = -(r * translator.subword_log_prob(mission, seqs)).sum()
     else:
-        if torch.all(r == r[0]):
-            return False  # no advantage: nothing to learn from this batch
-        unique = sorted({tuple(s) for s in seqs})  # identical samples share one pass
-        advantage = dict.fromkeys(unique, 0.0)
-        for s, a in zip(seqs, (r - r.mean()).tolist(), strict=True):
-            advantage[tuple(s)] += a / len(seqs)
-        logp, entropy = translator.log_prob(mission, [list(u) for u in unique],
-                                            config.temperature)
-        adv = torch.tensor([advantage[u] for u in unique])
-        loss = -(adv * logp).sum() - config.entropy_bonus * entropy.mean()
+        if torch.all(r == r[0]):  # no advantage: nothing to learn from this batch ...
+            if config.on_equal == "skip":
+                return False
+            # ... except, when every sample failed alike, that the policy should widen
+            loss = -config.entropy_bonus * entropy.mean()
+            if r[0] > 0 or not loss.requires_grad:
+                return False
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            return True
+        advantage = (r - r.mean()) / (r.std(unbiased=False) + 1e-6)
+        loss = -(advantage * logp).mean() - config.entropy_bonus * entropy.mean()
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
     return True
 
 
-def finetune(translator: Translator, optimizer: torch.optim.Optimizer, mission: str,
+def step_rewards(texts: list[str], truth: str | Expr, values: ValueFunctions,
+                 config: FinetuneConfig, reward_rooms: RoomBatch, seed: int) -> list[float]:
+    """The reward of each sampled expression. Env feedback rolls every distinct expression out
+    in the same ``rollouts`` rooms (common random numbers): the true expression then never
+    scores below a partial one such as the colour alone, which in independent rooms it does
+    often, since the two differ only in the few rooms where a distractor shares the colour."""
+    if config.feedback == "logic":
+        return [logic_reward(t, truth) for t in texts]
+    cache = {t: env_reward(t, truth, values, reward_rooms, config.rollouts, seed=seed)
+             for t in dict.fromkeys(texts)}
+    return [cache[t] for t in texts]
+
+
+def finetune(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, mission: str,
              truth: str | Expr, values: ValueFunctions, config: FinetuneConfig,
-             log: Callable[[str], None] = print) -> dict:
-    """Train until solved or ``max_steps``; returns the steps taken and the checks made."""
+             log: Callable[[str], None] = print,
+             rehearse: list[tuple[str, str]] | None = None) -> dict:
+    """Train until solved or ``max_steps``; returns the steps taken and the checks made.
+    ``rehearse``: earlier (mission, truth) pairs; each step then also trains on one of them,
+    drawn at random (its samples are counted in ``samples``)."""
     rng = np.random.default_rng(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
-    rooms = RoomBatch(min(32, config.check_episodes), num_distractors=config.num_distractors)
-    reward_rooms = RoomBatch(min(50, config.rollouts), num_distractors=config.num_distractors)
-    checks = []
+    distractors = config.num_distractors
+    rooms = RoomBatch(max(1, min(32, config.check_episodes)), num_distractors=distractors)
+    reward_rooms = RoomBatch(min(50, config.rollouts), num_distractors=distractors)
+    checks, per_step = [], 2 if rehearse else 1
     for step in range(config.max_steps + 1):
         if step % config.check_every == 0:
             ok, text, wins = solved(translator, mission, truth, values, rooms, config,
@@ -122,22 +151,30 @@ def finetune(translator: Translator, optimizer: torch.optim.Optimizer, mission: 
             checks.append({"step": step, "greedy": text, "successes": wins})
             log(f"step {step}: greedy '{text}' succeeds in {wins}/{config.check_episodes}")
             if ok:
-                return {"solved": True, "steps": step, "samples": step * config.samples,
-                        "checks": checks}
+                return {"solved": True, "steps": step,
+                        "samples": step * config.samples * per_step, "checks": checks}
         if step == config.max_steps:
             break
         train_step(translator, optimizer, mission, truth, values, config, rng, gen,
                    reward_rooms)
+        if rehearse:
+            old_mission, old_truth = rehearse[int(rng.integers(len(rehearse)))]
+            train_step(translator, optimizer, old_mission, old_truth, values, config, rng, gen,
+                       reward_rooms)
     return {"solved": False, "steps": config.max_steps,
-            "samples": config.max_steps * config.samples, "checks": checks}
+            "samples": config.max_steps * config.samples * per_step, "checks": checks}
 
 
-def make_optimizer(translator: Translator, lr: float) -> torch.optim.Optimizer:
-    params = [p for p in translator.model.parameters() if p.requires_grad]
+def make_optimizer(translator: AlgebraDecoder, config: FinetuneConfig) -> torch.optim.Optimizer:
+    """AdamW over what ``config.frozen`` leaves trainable (None: the translator's default,
+    everything for the paper's update). Freezing the seq2seq model's word embeddings, a third
+    of its parameters, cut a step's time by a third (their dense gradient and update)."""
+    frozen = config.frozen or ("none" if config.update == "paper" else translator.default_frozen)
+    params = translator.trainable(frozen)
     try:  # the fused kernel is ~6x faster than the per-tensor loop on 37M parameters
-        return torch.optim.AdamW(params, lr=lr, fused=True)
+        return torch.optim.AdamW(params, lr=config.lr, fused=True)
     except (RuntimeError, ValueError):
-        return torch.optim.AdamW(params, lr=lr)
+        return torch.optim.AdamW(params, lr=config.lr)
 
 
 # --- saving and loading a fine-tuned translator -------------------------------------------

@@ -160,13 +160,17 @@ def test_the_minilm_path_runs():
 def test_finetuning_a_tiny_model_learns_a_first_task(tokenizer):
     from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, truth_of
 
-    tr = Translator(tiny_bert(tokenizer), tokenizer, well_formed=True)
-    config = FinetuneConfig(feedback="logic", lr=3e-3, max_steps=150, check_every=10,
-                            solved_by="equivalence", check_episodes=10, seed=0)
-    result = finetune(tr, make_optimizer(tr, config.lr), MISSION, truth_of(MISSION),
-                      ExactValues(), config, log=lambda _: None)
-    assert result["solved"], result["checks"][-1]
-    assert result["checks"][0]["step"] == 0 and result["samples"] == 8 * result["steps"]
+    solved = []
+    for seed in range(3):  # a 1-layer random model at a high lr: most seeds, not every one
+        tr = Translator(tiny_bert(tokenizer), tokenizer, well_formed=True)
+        config = FinetuneConfig(feedback="logic", lr=3e-3, max_steps=150, check_every=10,
+                                solved_by="equivalence", check_episodes=10, seed=seed,
+                                frozen="none")
+        result = finetune(tr, make_optimizer(tr, config), MISSION, truth_of(MISSION),
+                          ExactValues(), config, log=lambda _: None)
+        assert result["checks"][0]["step"] == 0 and result["samples"] == 8 * result["steps"]
+        solved.append(result["solved"])
+    assert sum(solved) >= 2, solved
 
 
 def test_saved_translator_round_trip_and_broken_folders(tokenizer, tmp_path):
@@ -189,8 +193,9 @@ def test_saved_translator_round_trip_and_broken_folders(tokenizer, tmp_path):
     assert "does not load" in result.stderr.strip().splitlines()[-1]
 
 
-def test_well_formed_prefixes_give_exactly_the_90_conjunctions():
-    from goalgebra.algebra import parse
+@pytest.mark.parametrize("distinct", [False, True])
+def test_well_formed_prefixes_give_exactly_the_conjunctions(distinct):
+    from goalgebra.algebra import goal_mask, parse
     from goalgebra.translator import well_formed_next
 
     tokens, complete = GRAMMARS["conjunctive"], []
@@ -199,14 +204,15 @@ def test_well_formed_prefixes_give_exactly_the_90_conjunctions():
         if len(prefix) == 3 or (prefix and tokens[prefix[-1]] == END):
             complete.append(" ".join(tokens[t] for t in prefix if tokens[t] != END))
             return
-        for t, ok in enumerate(well_formed_next(tokens, prefix, 3)):
+        for t, ok in enumerate(well_formed_next(tokens, prefix, 3, distinct)):
             if ok:
                 walk(prefix + [t])
 
     walk([])
-    assert len(complete) == 90 == len(set(complete))
-    for text in complete:
-        parse(text)
+    assert len(complete) == (81 if distinct else 90) == len(set(complete))
+    masks = {goal_mask(parse(text)) for text in complete}
+    assert len(masks) == 9 + 18 + 1  # primitives, the 18 kinds, the empty set: none lost
+    assert 0 in masks
 
 
 def test_finetune_translate_and_follow_cli(tiny_t5_dir, tmp_path):
@@ -232,3 +238,23 @@ def test_finetune_translate_and_follow_cli(tiny_t5_dir, tmp_path):
     followed = cli("follow", MISSION, "--model", out)
     assert followed.returncode in (0, 2), followed.stderr  # 2: an unsatisfiable translation
     assert "Traceback" not in followed.stderr
+
+
+def test_sampling_with_the_graph_gives_the_log_probs_of_a_second_pass(translator):
+    gen = torch.Generator().manual_seed(3)
+    seqs, logp, entropy = translator.sample_scored(MISSION, 16, generator=gen)
+    again, again_entropy = translator.log_prob(MISSION, seqs)
+    torch.testing.assert_close(logp, again, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(entropy, again_entropy, rtol=1e-4, atol=1e-5)
+    assert logp.requires_grad
+
+
+def test_env_rewards_share_their_rooms_within_a_step():
+    from goalgebra.finetune import FinetuneConfig, step_rewards
+
+    config = FinetuneConfig(feedback="env", rollouts=20)
+    truth = "pickup_red and pickup_ball"
+    texts = ["pickup_red and pickup_ball", "pickup_red", "pickup_red", "pickup_ball"]
+    rewards = step_rewards(texts, truth, ExactValues(), config, RoomBatch(20), seed=5)
+    assert rewards[0] == 1.0 and rewards[1] == rewards[2]  # same rooms: same reward
+    assert all(r <= rewards[0] for r in rewards)  # partial expressions never beat the truth

@@ -1,0 +1,184 @@
+"""Tasks learned in series (the paper's transfer experiment).
+
+One trial: a fresh translator learns the 18 conjunction tasks ("pick up the red ball", ...) one
+after another in a shuffled order, the same model (and optimizer) carried from task to task.
+Each task is trained until solved (checked at step 0, so a task the model already translates
+costs 0 steps) or ``max_steps``. After each task, every one of the 18 missions is translated
+greedily (zero-shot for the ones not yet trained) and counted correct when the expression's
+goal set is the true one; the same for the missions in other wordings (``OTHER_WORDINGS``),
+which are never trained on.
+
+Results go to ``out/trials.jsonl``, one line per finished trial, so an interrupted run keeps
+every trial it finished; ``summarize`` turns them into the numbers the README reports.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from goalgebra.algebra import CONJUNCTIONS, EXTENDED, GOALS, describe, equivalent, parse
+from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer
+from goalgebra.translator import AlgebraDecoder, Translator, load_seq2seq
+from goalgebra.values import ValueFunctions
+
+OTHER_WORDINGS = ("grab the {color} {type}", "fetch a {color} {type}",
+                  "bring me the {color} {type}")
+"""Missions worded unlike BabyAI, for zero-shot reading only."""
+
+
+def mission_of(task: str) -> str:
+    """BabyAI's wording of a conjunction with one object of that kind in the room."""
+    color, type_ = _kind(task)
+    return f"pick up the {color} {type_}"
+
+
+def _kind(task: str) -> tuple[str, str]:
+    return GOALS[CONJUNCTIONS.index(task)]
+
+
+@dataclass
+class SerialConfig:
+    design: str = "copy"  # copy | mix (pointer reads, see pointer.py) | seq2seq (encoder-decoder)
+    init: str = "pretrained"  # pretrained | random
+    repeat_prior: float = 10.0  # pointer designs: the initial penalty on a repeated operand
+    trials: int = 5
+    tasks: int = len(CONJUNCTIONS)  # how many of the shuffled order to learn (18: all)
+    grammar: str = "conjunctive"  # extended: then also learn EXTENDED[:extended_tasks] ...
+    extended_tasks: int = 5  # ... and read the rest of EXTENDED zero-shot after each task
+    rehearsal: bool = False  # each step also trains on one earlier task of the series
+    seed: int = 0
+    finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(
+        solved_by="equivalence", check_episodes=0, check_every=1, max_steps=200,
+        on_equal="entropy"))
+
+
+DESIGNS = ("copy", "mix", "seq2seq")
+
+
+def make_translator(design: str, init: str, grammar: str = "conjunctive",
+                    repeat_prior: float = 10.0) -> AlgebraDecoder:
+    if design in ("copy", "mix"):
+        from goalgebra.pointer import PointerTranslator, load_encoder
+
+        return PointerTranslator(*load_encoder(init), grammar, read=design,
+                                 repeat_prior=repeat_prior)
+    if design == "seq2seq":
+        return Translator(*load_seq2seq("minilm", init), grammar, well_formed=True)
+    raise ValueError(f"design must be one of {', '.join(DESIGNS)}, not {design!r}")
+
+
+def accuracy(translator: AlgebraDecoder, missions: list[str], truths: list[str]) -> list[bool]:
+    """Whether the greedy expression of each mission has the true goal set."""
+    out = []
+    for mission, truth in zip(missions, truths, strict=True):
+        text = translator.to_text(translator.sample(mission, greedy=True)[0])
+        try:
+            out.append(equivalent(parse(text), truth))
+        except ValueError:
+            out.append(False)
+    return out
+
+
+def trial(config: SerialConfig, index: int, values: ValueFunctions,
+          log: Callable[[str], None] = print) -> dict:
+    """One trial of the 18 tasks in series; returns its record (see the module docstring)."""
+    seed = config.seed * 1000 + index
+    order = [CONJUNCTIONS[i] for i in np.random.default_rng(seed).permutation(len(CONJUNCTIONS))]
+    torch.manual_seed(seed)
+    translator = make_translator(config.design, config.init, config.grammar,
+                                 config.repeat_prior)
+    tune = config.finetune
+    optimizer = make_optimizer(translator, tune)
+    missions = [mission_of(t) for t in CONJUNCTIONS]
+    others = [w.format(color=c, type=t) for w in OTHER_WORDINGS
+              for c, t in map(_kind, CONJUNCTIONS)]
+    other_truths = [t for _ in OTHER_WORDINGS for t in CONJUNCTIONS]
+    series = [(mission_of(t), t) for t in order[:config.tasks]]
+    held_out: list[str] = []
+    if config.grammar == "extended":
+        series += [(describe(t), t) for t in EXTENDED[:config.extended_tasks]]
+        held_out = list(EXTENDED[config.extended_tasks:])
+
+    def read_all() -> None:
+        record["zero_shot"].append(accuracy(translator, missions, list(CONJUNCTIONS)))
+        record["other_wordings"].append(accuracy(translator, others, other_truths))
+        if held_out:
+            record["extended_held_out"].append(
+                accuracy(translator, [describe(t) for t in held_out], held_out))
+
+    record = {"trial": index, "seed": seed, "order": [t for _, t in series], "steps": [],
+              "solved": [], "zero_shot": [], "other_wordings": [], "extended_held_out": []}
+    read_all()
+    for k, (mission, task) in enumerate(series):
+        run = FinetuneConfig(**{**asdict(tune), "seed": seed * 100 + k})
+        result = finetune(translator, optimizer, mission, task, values, run, log=lambda _: None,
+                          rehearse=series[:k] if config.rehearsal else None)
+        record["steps"].append(result["steps"])
+        record["solved"].append(result["solved"])
+        read_all()
+        log(f"trial {index} task {k + 1:2d} '{mission}': "
+            f"{'solved' if result['solved'] else 'NOT solved'} in {result['steps']} steps; "
+            f"zero-shot {sum(record['zero_shot'][-1])}/18, "
+            f"other wordings {sum(record['other_wordings'][-1])}/{len(others)}"
+            + (f", held-out extended {sum(record['extended_held_out'][-1])}/{len(held_out)}"
+               if held_out else ""))
+    return record
+
+
+def run_serial(config: SerialConfig, out: str, values: ValueFunctions,
+               log: Callable[[str], None] = print) -> list[dict]:
+    """All trials, appended to ``out/trials.jsonl`` as each finishes; trials already in the file
+    (an interrupted run) are kept and not run again."""
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, "trials.jsonl")
+    done = load_trials(out)
+    with open(os.path.join(out, "config.json"), "w") as f:
+        json.dump(asdict(config), f, indent=2)
+    for index in range(len(done), config.trials):
+        record = trial(config, index, values, log)
+        with open(path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        done.append(record)
+    return done
+
+
+def load_trials(out: str) -> list[dict]:
+    path = os.path.join(out, "trials.jsonl")
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def summarize(records: list[dict]) -> dict:
+    """Mean steps per task position, the reductions the paper reports, tasks solved at
+    iteration 0, and zero-shot accuracy after each task (mean over trials)."""
+    steps = np.array([r["steps"] for r in records], dtype=float)  # [trials, 18]
+    mean = steps.mean(0)
+    first = mean[0] if mean[0] > 0 else float("nan")
+    zero = np.array([[sum(z) / len(z) for z in r["zero_shot"]] for r in records])
+    other = np.array([[sum(z) / len(z) for z in r["other_wordings"]] for r in records])
+    dips = [int(np.sum(np.diff(z) < 0)) for z in zero]
+    return {
+        "trials": len(records),
+        "mean_steps_per_task": mean.round(1).tolist(),
+        "total_steps_median": statistics.median(steps.sum(1).tolist()),
+        "task2_reduction": float(1 - mean[1] / first),
+        "last_reduction": float(1 - mean[-1] / first),
+        "unsolved": int(sum(not s for r in records for s in r["solved"])),
+        "solved_at_zero_after_third": float((steps[:, 3:] == 0).mean()),
+        "zero_shot_mean": zero.mean(0).round(3).tolist(),
+        "zero_shot_final": zero[:, -1].round(3).tolist(),
+        "zero_shot_dips_per_trial": dips,
+        "other_wordings_mean": other.mean(0).round(3).tolist(),
+        "extended_held_out_mean": np.array(
+            [[sum(z) / len(z) for z in r.get("extended_held_out", [])] for r in records]
+        ).mean(0).round(3).tolist() if records[0].get("extended_held_out") else None,
+    }

@@ -1,0 +1,88 @@
+"""The pointer translator and tasks learned in series."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from goalgebra.algebra import CONJUNCTIONS, PRIMITIVES
+from goalgebra.exact import ExactValues
+from goalgebra.translator import GRAMMARS
+
+
+@pytest.fixture(scope="module")
+def encoder():
+    from goalgebra.pointer import load_encoder
+
+    return load_encoder("pretrained")
+
+
+def make(encoder, **kw):
+    from goalgebra.pointer import PointerTranslator
+
+    torch.manual_seed(0)
+    return PointerTranslator(*encoder, **kw)
+
+
+@pytest.mark.parametrize("read", ["copy", "mix"])
+def test_decoding_emits_well_formed_algebra_and_a_normalised_distribution(encoder, read):
+    tr = make(encoder, read=read)
+    seqs, logp, _ = tr.sample_scored("pick up the red ball", 32,
+                                     generator=torch.Generator().manual_seed(0))
+    for seq in seqs:
+        words = tr.to_text(seq).split()
+        assert all(w in GRAMMARS["conjunctive"] for w in words)
+        assert words[0] in PRIMITIVES and (len(words) == 1 or words[1] == "and")
+    context = tr.context("pick up the red ball")
+    probs = torch.softmax(tr.next_scores(context, [[], [0], [0, 9]]), -1)
+    torch.testing.assert_close(probs.sum(-1), torch.ones(3))
+    torch.testing.assert_close(logp, tr.log_prob("pick up the red ball", seqs)[0])
+    assert sum(p.numel() for p in tr.trainable("encoder")) < 1e6  # the encoder is frozen
+
+
+def test_the_copy_read_prefers_the_missions_words_before_any_training(encoder):
+    tr = make(encoder, read="copy")
+    for color, type_ in [("green", "key"), ("purple", "ball"), ("yellow", "box")]:
+        scores = tr.next_scores(tr.context(f"pick up the {color} {type_}"), [[]])[0]
+        ranked = [tr.tokens[i] for i in scores.argsort(descending=True).tolist()
+                  if tr.tokens[i] in PRIMITIVES]
+        assert set(ranked[:2]) == {f"pickup_{color}", f"pickup_{type_}"}
+
+
+def test_tasks_in_series_transfer_and_an_interrupted_run_keeps_its_trials(encoder, tmp_path):
+    from goalgebra.experiments import SerialConfig, load_trials, run_serial, summarize
+    from goalgebra.finetune import FinetuneConfig
+
+    tune = FinetuneConfig(solved_by="equivalence", check_episodes=0, check_every=1,
+                          max_steps=60, on_equal="entropy", lr=3e-3, entropy_bonus=0.05)
+    config = SerialConfig(design="copy", trials=1, tasks=4, finetune=tune)
+    records = run_serial(config, str(tmp_path), ExactValues(), log=lambda _: None)
+    assert len(records) == 1 and all(records[0]["solved"])
+    assert sum(records[0]["zero_shot"][-1]) >= 16  # 4 tasks trained, 18 missions read
+    config.trials = 2  # a second call adds a trial and keeps the first
+    again = run_serial(config, str(tmp_path), ExactValues(), log=lambda _: None)
+    assert again[0] == records[0] and len(load_trials(str(tmp_path))) == 2
+    summary = summarize(again)
+    assert summary["trials"] == 2 and len(summary["zero_shot_mean"]) == 5
+
+
+def test_serial_and_plot_refuse_bad_folders_in_one_line(tmp_path):
+    (tmp_path / "trials.jsonl").write_text(json.dumps({"steps": [1]}) + "\n")
+    (tmp_path / "config.json").write_text("{}")
+    run = [sys.executable, "-m", "goalgebra.cli"]
+    result = subprocess.run(run + ["serial", "--out", str(tmp_path)], capture_output=True,
+                            text=True)
+    assert result.returncode == 2 and "another configuration" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    result = subprocess.run(run + ["plot", str(tmp_path / "nothing")], capture_output=True,
+                            text=True)
+    assert result.returncode == 2 and "no finished trial" in result.stderr
+
+
+def test_missions_in_series_are_babyai_wordings():
+    from goalgebra.algebra import equivalent, parse_mission, satisfiable
+    from goalgebra.experiments import mission_of
+    for task in CONJUNCTIONS:
+        assert equivalent(satisfiable(parse_mission(mission_of(task))), task)
