@@ -42,8 +42,8 @@ def main() -> None:
                         help="feedback/update/solved_by keys to run (default: all)")
     parser.add_argument("--no-timing", action="store_true")
     parser.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder"])
-    parser.add_argument("--distinct", action="store_true",
-                        help="decode no operand twice (x and x = x)")
+    parser.add_argument("--repeats", action="store_true",
+                        help="let an operand repeat (x and x), as before 2026-12-13")
     parser.add_argument("--lr", type=float, default=FinetuneConfig.lr)
     parser.add_argument("--entropy-bonus", type=float, default=FinetuneConfig.entropy_bonus)
     parser.add_argument("--out", default="benchmarks/results/translator.json")
@@ -59,7 +59,8 @@ def main() -> None:
         for seed in range(args.seeds):
             torch.manual_seed(seed)
             model, tok = load_seq2seq("minilm")
-            tr = Translator(model, tok, well_formed=update == "default", distinct=args.distinct)
+            tr = Translator(model, tok, well_formed=update == "default",
+                            distinct=not args.repeats)
             config = FinetuneConfig(feedback=feedback, update=update, seed=seed, max_steps=100,
                                     check_every=10, solved_by=solved_by, frozen=args.frozen,
                                     lr=args.lr, entropy_bonus=args.entropy_bonus)

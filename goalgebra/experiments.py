@@ -70,7 +70,9 @@ def make_translator(design: str, init: str, grammar: str = "conjunctive",
         return PointerTranslator(*load_encoder(init), grammar, read=design,
                                  repeat_prior=repeat_prior)
     if design == "seq2seq":
-        return Translator(*load_seq2seq("minilm", init), grammar, well_formed=True)
+        # distinct=False: as the control was measured (runs of 2026-12-13)
+        return Translator(*load_seq2seq("minilm", init), grammar, well_formed=True,
+                          distinct=False)
     raise ValueError(f"design must be one of {', '.join(DESIGNS)}, not {design!r}")
 
 

@@ -188,7 +188,8 @@ def save_translator(translator: Translator, out: str, source: dict) -> None:
     translator.tokenizer.save_pretrained(out)
     with open(os.path.join(out, "translator.json"), "w") as f:
         json.dump({"grammar": translator.grammar, "max_tokens": translator.max_tokens,
-                   "well_formed": translator.well_formed, **source}, f, indent=2)
+                   "well_formed": translator.well_formed, "distinct": translator.distinct,
+                   **source}, f, indent=2)
 
 
 def load_translator(folder: str) -> tuple[Translator, dict]:
@@ -214,7 +215,7 @@ def load_translator(folder: str) -> tuple[Translator, dict]:
         first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise TranslatorError(f"{folder}/model.safetensors does not load: {first}") from None
     return Translator(model, tokenizer, meta["grammar"], meta["max_tokens"],
-                      meta.get("well_formed", False)), meta
+                      meta.get("well_formed", False), meta.get("distinct", False)), meta
 
 
 def _from_folder(folder: str):

@@ -139,8 +139,9 @@ class PointerTranslator(AlgebraDecoder):
         max_tokens = max_tokens or MAX_TOKENS[grammar]
         words = [p.removeprefix("pickup_") for p in PRIMITIVES]
         ids = [tokenizer(w, add_special_tokens=False)["input_ids"] for w in words]
+        # distinct=False: the learned repeat penalty plays that part here
         super().__init__(PointerNet(encoder, len(GRAMMARS[grammar]), max_tokens, ids, read,
-                                    repeat_prior), grammar, max_tokens, well_formed)
+                                    repeat_prior), grammar, max_tokens, well_formed, False)
         self.tokenizer = tokenizer
         self.primitive = torch.tensor([t in PRIMITIVES for t in self.tokens])
         order = [self.tokens.index(p) for p in PRIMITIVES]

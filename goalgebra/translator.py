@@ -167,13 +167,15 @@ class AlgebraDecoder:
     """Decoding over the algebra's tokens, temperature sampling and greedy, for any model that
     scores the next algebra token after a prefix; with ``well_formed`` also constrained to
     prefixes of well-formed expressions (the paper decodes over all algebra tokens and gives
-    an invalid expression reward -1). Subclasses give ``context(mission)`` (the model's reading
-    of the mission) and ``prefix_scores(context, prefixes)`` (``[N, C]`` scores, with grad)."""
+    an invalid expression reward -1) and, with ``distinct`` (by default when well-formed, in
+    the conjunctive grammar), to expressions without a repeated operand. Subclasses give
+    ``context(mission)`` (the model's reading of the mission) and
+    ``prefix_scores(context, prefixes)`` (``[N, C]`` scores, with grad)."""
 
     default_frozen = "none"  # what fine-tuning leaves as initialised unless told otherwise
 
     def __init__(self, model, grammar: str = "conjunctive", max_tokens: int | None = None,
-                 well_formed: bool = False, distinct: bool = False):
+                 well_formed: bool = False, distinct: bool | None = None):
         if grammar not in GRAMMARS:
             raise TranslatorError(f"grammar must be one of {', '.join(GRAMMARS)}")
         # Dropout off for good: the distribution sampled from must be the one updated.
@@ -182,7 +184,10 @@ class AlgebraDecoder:
         self.end = self.tokens.index(END)
         self.max_tokens = max_tokens or MAX_TOKENS[grammar]
         self.well_formed = well_formed
-        self.distinct = distinct and well_formed and grammar == "conjunctive"
+        # No operand twice (x and x = x) unless told: with env feedback the repeated colour
+        # "pickup_red and pickup_red" was where runs got stuck.
+        self.distinct = (well_formed if distinct is None else distinct) and well_formed \
+            and grammar == "conjunctive"
 
     @property
     def device(self) -> torch.device:
@@ -293,7 +298,7 @@ class Translator(AlgebraDecoder):
 
     def __init__(self, model, tokenizer, grammar: str = "conjunctive",
                  max_tokens: int | None = None, well_formed: bool = False,
-                 distinct: bool = False):
+                 distinct: bool | None = None):
         super().__init__(model, grammar, max_tokens, well_formed, distinct)
         self.tokenizer = tokenizer
         self.vocab = AlgebraVocabulary.build(tokenizer, grammar)

@@ -1,0 +1,40 @@
+"""Markdown table of `goalgebra serial` runs (their trials.jsonl), for RESULTS.md.
+
+    .venv/bin/python benchmarks/serial_table.py benchmarks/results/serial/*
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from goalgebra.experiments import load_trials, summarize
+
+
+def main(runs: list[str]) -> None:
+    print("| run | trials | steps task 1 / 2 / last (mean) | task 2 / last reduction | "
+          "solved at 0 after the 3rd | zero-shot before / after 1 / after all | dips | "
+          "other wordings before / after all | unsolved |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for run in runs:
+        records = load_trials(run)
+        if not records:
+            continue
+        s = summarize(records)
+        steps, zero, other = (s["mean_steps_per_task"], s["zero_shot_mean"],
+                              s["other_wordings_mean"])
+        print(f"| {os.path.basename(os.path.normpath(run))} | {s['trials']} | "
+              f"{steps[0]:.1f} / {steps[1]:.1f} / {steps[-1]:.1f} | "
+              f"{_pct(s['task2_reduction'])} / {_pct(s['last_reduction'])} | "
+              f"{s['solved_at_zero_after_third']:.0%} | "
+              f"{zero[0]:.2f} / {zero[1]:.2f} / {zero[-1]:.2f} | "
+              f"{sum(s['zero_shot_dips_per_trial'])} | {other[0]:.2f} / {other[-1]:.2f} | "
+              f"{s['unsolved']} |")
+
+
+def _pct(x: float) -> str:
+    return "n/a" if x != x else f"{x:.0%}"
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
