@@ -22,7 +22,7 @@ from goalgebra.exact import ExactValues
 from goalgebra.feedback import env_reward
 from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, train_step, truth_of
 from goalgebra.rollout import RoomBatch
-from goalgebra.translator import Translator, load_seq2seq
+from goalgebra.translator import FROZEN, Translator, load_seq2seq
 
 MISSION = "pick up the red ball"
 SETTINGS = [  # (feedback, update, solved_by)
@@ -37,11 +37,12 @@ SETTINGS = [  # (feedback, update, solved_by)
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--settings", nargs="*", default=None,
                         help="feedback/update/solved_by keys to run (default: all)")
     parser.add_argument("--no-timing", action="store_true")
-    parser.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder"])
+    parser.add_argument("--frozen", default=None, choices=list(FROZEN))
     parser.add_argument("--repeats", action="store_true",
                         help="let an operand repeat (x and x), as before 2026-12-13")
     parser.add_argument("--lr", type=float, default=FinetuneConfig.lr)
@@ -56,7 +57,7 @@ def main() -> None:
         if args.settings is not None and key not in args.settings:
             continue
         runs = []
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             torch.manual_seed(seed)
             model, tok = load_seq2seq("minilm")
             tr = Translator(model, tok, well_formed=update == "default",

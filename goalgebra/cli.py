@@ -420,7 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="steps between solved checks (the paper: 100)")
     p.add_argument("--solved-by", default="rollouts", choices=["rollouts", "equivalence"])
     p.add_argument("--distractors", type=_count, default=1)
-    p.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder"],
+    p.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder", "lower"],
                    help="parameters kept as initialised (default: embeddings; with "
                         "--update paper: none)")
     p.add_argument("--quiet", action="store_true")

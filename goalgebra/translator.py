@@ -29,7 +29,7 @@ GRAMMARS: dict[str, tuple[str, ...]] = {
     "extended": PRIMITIVES + ("and", "or", "not", "(", ")", END),
 }
 MAX_TOKENS = {"conjunctive": 3, "extended": 9}
-FROZEN = ("none", "embeddings", "encoder")
+FROZEN = ("none", "embeddings", "encoder", "lower")
 
 
 class TranslatorError(ValueError):
@@ -163,6 +163,18 @@ def well_formed_next(tokens: tuple[str, ...], prefix: list[int], max_tokens: int
     return allowed
 
 
+def _decoder_layers(model) -> list:
+    """The decoder's stack of layers (BERT decoders of an EncoderDecoderModel, T5)."""
+    decoder = model.get_decoder()
+    for path in ("bert.encoder.layer", "block", "layers"):
+        layers = decoder
+        for name in path.split("."):
+            layers = getattr(layers, name, None)
+        if layers is not None:
+            return list(layers)
+    raise TranslatorError("frozen=lower: cannot find this decoder's layers")
+
+
 class AlgebraDecoder:
     """Decoding over the algebra's tokens, temperature sampling and greedy, for any model that
     scores the next algebra token after a prefix; with ``well_formed`` also constrained to
@@ -213,15 +225,22 @@ class AlgebraDecoder:
 
     def trainable(self, frozen: str) -> list[torch.nn.Parameter]:
         """The parameters fine-tuning updates. ``embeddings``: all but the word embeddings
-        (shared with the LM head); ``encoder``: all but those and the encoder; ``none``: all."""
+        (shared with the LM head); ``encoder``: all but those and the encoder; ``lower``: the
+        decoder's top 2 layers and its head only; ``none``: all."""
         if frozen not in FROZEN:
             raise TranslatorError(f"frozen must be one of {', '.join(FROZEN)}, not {frozen!r}")
         for p in self.model.parameters():
             p.requires_grad_(True)
         if frozen in ("embeddings", "encoder"):
             self.model.get_input_embeddings().weight.requires_grad_(False)
-        if frozen == "encoder":
+        if frozen in ("encoder", "lower"):
             for p in self.model.get_encoder().parameters():
+                p.requires_grad_(False)
+        if frozen == "lower":  # and all but the decoder's top 2 layers: backward stops there
+            for layer in _decoder_layers(self.model)[:-2]:
+                for p in layer.parameters():
+                    p.requires_grad_(False)
+            for p in self.model.get_decoder().get_input_embeddings().parameters():
                 p.requires_grad_(False)
         return [p for p in self.model.parameters() if p.requires_grad]
 

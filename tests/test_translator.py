@@ -258,3 +258,21 @@ def test_env_rewards_share_their_rooms_within_a_step():
     rewards = step_rewards(texts, truth, ExactValues(), config, RoomBatch(20), seed=5)
     assert rewards[0] == 1.0 and rewards[1] == rewards[2]  # same rooms: same reward
     assert all(r <= rewards[0] for r in rewards)  # partial expressions never beat the truth
+
+
+def test_frozen_lower_trains_only_the_decoders_top_two_layers_and_head(tokenizer):
+    from transformers import BertConfig, EncoderDecoderConfig, EncoderDecoderModel
+
+    kw = dict(vocab_size=tokenizer.vocab_size, hidden_size=32, num_hidden_layers=3,
+              num_attention_heads=2, intermediate_size=64)
+    model = EncoderDecoderModel(config=EncoderDecoderConfig.from_encoder_decoder_configs(
+        BertConfig(**kw), BertConfig(**kw, is_decoder=True, add_cross_attention=True)))
+    model.config.decoder_start_token_id = tokenizer.cls_token_id
+    tr = Translator(model, tokenizer, well_formed=True)
+    trained = {id(p) for p in tr.trainable("lower")}
+    layers = model.decoder.bert.encoder.layer
+    assert all(id(p) in trained for layer in layers[1:] for p in layer.parameters())
+    assert not any(id(p) in trained for p in layers[0].parameters())
+    assert not any(id(p) in trained for p in model.encoder.parameters())
+    assert len(trained) < len(list(model.parameters()))
+    assert len(tr.trainable("none")) == len(list(model.parameters()))  # and back again
