@@ -98,20 +98,16 @@ def train_step(translator: Translator, optimizer: torch.optim.Optimizer, mission
     r = torch.tensor(rewards)
     if config.update == "paper":
         loss = -(r * translator.subword_log_prob(mission, seqs)).sum()
+    elif torch.all(r == r[0]):  # no advantage: nothing to learn from this batch ...
+        if config.on_equal == "skip" or r[0] > 0:
+            return False
+        # ... except, when every sample failed alike, that the policy should widen
+        loss = -config.entropy_bonus * entropy.mean()
     else:
-        if torch.all(r == r[0]):  # no advantage: nothing to learn from this batch ...
-            if config.on_equal == "skip":
-                return False
-            # ... except, when every sample failed alike, that the policy should widen
-            loss = -config.entropy_bonus * entropy.mean()
-            if r[0] > 0 or not loss.requires_grad:
-                return False
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            return True
         advantage = (r - r.mean()) / (r.std(unbiased=False) + 1e-6)
         loss = -(advantage * logp).mean() - config.entropy_bonus * entropy.mean()
+    if not loss.requires_grad:  # e.g. a single allowed expression: nothing depends on weights
+        return False
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()

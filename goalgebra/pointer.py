@@ -96,22 +96,18 @@ class PointerNet(nn.Module):
         return (table * keep).sum(1) / keep.sum(1)
 
     def forward(self, states: torch.Tensor, words: torch.Tensor, mask: torch.Tensor,
-                step: torch.Tensor, previous: torch.Tensor, primitive: torch.Tensor,
-                used: torch.Tensor) -> torch.Tensor:
+                step: torch.Tensor, previous: torch.Tensor, used: torch.Tensor) -> torch.Tensor:
         """Scores ``[N, C]`` for N prefixes of one mission: ``states``/``words`` ``[T, d]``
         (contextual states, input embeddings), ``mask`` ``[T]`` (words that may be pointed
         at), ``step``/``previous`` ``[N]`` (the prefix's length and last token, C if none),
-        ``primitive`` ``[C]`` (which tokens are primitives, in PRIMITIVES' order), ``used``
-        ``[N, 9]`` (which primitives the prefix holds)."""
+        ``used`` ``[N, 9]`` (which primitives the prefix holds). Tokens 0-8 are the
+        primitives, in PRIMITIVES' order (as in every grammar)."""
         prims = self.primitive_embeddings()
-        q = self.step[step] + self.previous(previous)  # [N, d]
-        last = torch.zeros_like(q)
-        is_prim = previous < len(primitive)
-        is_prim[is_prim.clone()] = primitive[previous[is_prim]]
-        if is_prim.any():
-            rank = torch.cumsum(primitive.long(), 0) - 1  # token index -> primitive index
-            last[is_prim] = prims[rank[previous[is_prim]]]
-        q = q + self.previous_word(last)
+        n_prims = len(prims)
+        is_prim = previous < n_prims
+        last = torch.zeros(len(previous), prims.shape[1], device=prims.device)
+        last[is_prim] = prims[previous[is_prim]]
+        q = self.step[step] + self.previous(previous) + self.previous_word(last)  # [N, d]
         logits = self.query(q) @ self.key(states).T / states.shape[-1] ** 0.5  # [N, T]
         attention = torch.softmax(logits.masked_fill(~mask, float("-inf")), -1)
         unit = nn.functional.normalize(prims, dim=-1)
@@ -119,9 +115,8 @@ class PointerNet(nn.Module):
             match = attention @ (nn.functional.normalize(words, dim=-1) @ unit.T)  # [N, 9]
         else:  # "mix": how close the mix of the attended words is to each primitive's word
             match = nn.functional.normalize(attention @ words, dim=-1) @ unit.T
-        copy = self.log_scale.exp() * match - self.repeat_penalty * used
         out = self.operators(attention @ states + q)
-        out[:, primitive] = copy
+        out[:, :n_prims] = self.log_scale.exp() * match - self.repeat_penalty * used
         return out
 
 
@@ -143,10 +138,8 @@ class PointerTranslator(AlgebraDecoder):
         super().__init__(PointerNet(encoder, len(GRAMMARS[grammar]), max_tokens, ids, read,
                                     repeat_prior), grammar, max_tokens, well_formed, False)
         self.tokenizer = tokenizer
-        self.primitive = torch.tensor([t in PRIMITIVES for t in self.tokens])
-        order = [self.tokens.index(p) for p in PRIMITIVES]
-        if order != sorted(order):
-            raise TranslatorError("the grammar must list the primitives in PRIMITIVES' order")
+        if self.tokens[:len(PRIMITIVES)] != PRIMITIVES:
+            raise TranslatorError("the grammar must start with the primitives, in order")
 
     def context(self, mission: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if not isinstance(mission, str) or not mission.strip():
@@ -167,11 +160,9 @@ class PointerTranslator(AlgebraDecoder):
         step = torch.tensor([len(p) for p in prefixes], device=self.device)
         none_yet = len(self.tokens)
         previous = torch.tensor([p[-1] if p else none_yet for p in prefixes], device=self.device)
-        index = {t: i for i, t in enumerate(self.primitive.nonzero()[:, 0].tolist())}
-        used = torch.zeros(len(prefixes), len(index), device=self.device)
+        used = torch.zeros(len(prefixes), len(PRIMITIVES), device=self.device)
         for row, p in enumerate(prefixes):
             for t in p:
-                if t in index:
-                    used[row, index[t]] = 1.0
-        return self.model(states, words, mask, step, previous, self.primitive.to(self.device),
-                          used)
+                if t < len(PRIMITIVES):
+                    used[row, t] = 1.0
+        return self.model(states, words, mask, step, previous, used)

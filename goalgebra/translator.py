@@ -163,6 +163,11 @@ def well_formed_next(tokens: tuple[str, ...], prefix: list[int], max_tokens: int
     return allowed
 
 
+def _entropy(logp: torch.Tensor) -> torch.Tensor:
+    """Entropy of each row of log-probabilities; masked tokens (-inf) count 0, not nan."""
+    return -(logp.exp() * logp.clamp(min=-1e9)).sum(-1)
+
+
 def _decoder_layers(model) -> list:
     """The decoder's stack of layers (BERT decoders of an EncoderDecoderModel, T5)."""
     decoder = model.get_decoder()
@@ -236,7 +241,8 @@ class AlgebraDecoder:
         if frozen in ("encoder", "lower"):
             for p in self.model.get_encoder().parameters():
                 p.requires_grad_(False)
-        if frozen == "lower":  # and all but the decoder's top 2 layers: backward stops there
+        if frozen == "lower":  # and all but the decoder's top 2 layers (its position embeddings
+            # and their LayerNorm still train, so backward still runs through every layer)
             for layer in _decoder_layers(self.model)[:-2]:
                 for p in layer.parameters():
                     p.requires_grad_(False)
@@ -273,8 +279,7 @@ class AlgebraDecoder:
                 picks = torch.multinomial(logp.detach().exp(), 1, generator=generator)[:, 0]
             rows = torch.tensor(live, device=self.device)
             logp_total = logp_total.index_add(0, rows, logp.gather(1, picks[:, None])[:, 0])
-            entropy_total = entropy_total.index_add(
-                0, rows, -(logp.exp() * logp.clamp(min=-1e9)).sum(-1))  # 0 * -inf -> 0
+            entropy_total = entropy_total.index_add(0, rows, _entropy(logp))
             for i, t in zip(live, picks.tolist(), strict=True):
                 seqs[i].append(t)
                 done[i] = t == self.end
@@ -291,7 +296,7 @@ class AlgebraDecoder:
         chosen = torch.tensor([seq[t] for seq in seqs for t in range(len(seq))],
                               device=self.device)
         step_logp = logp.gather(1, chosen[:, None]).squeeze(1)
-        step_entropy = -(logp.exp() * logp.clamp(min=-1e9)).sum(-1)  # 0 * -inf -> 0
+        step_entropy = _entropy(logp)
         owner = torch.tensor([k for k, seq in enumerate(seqs) for _ in seq], device=self.device)
         total = torch.zeros(len(seqs), device=self.device).index_add(0, owner, step_logp)
         lengths = torch.tensor([len(seq) for seq in seqs], device=self.device).clamp(min=1)
