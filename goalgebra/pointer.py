@@ -155,7 +155,8 @@ class PointerTranslator(AlgebraDecoder):
             ids[0].tolist(), already_has_special_tokens=True), dtype=torch.bool)
         return states, words, ~special.to(self.device)
 
-    def prefix_scores(self, context, prefixes: list[list[int]]) -> torch.Tensor:
+    def prefix_scores(self, context, prefixes: list[list[int]],
+                      allowed: list[list[bool]] | None = None) -> torch.Tensor:
         states, words, mask = context
         step = torch.tensor([len(p) for p in prefixes], device=self.device)
         none_yet = len(self.tokens)

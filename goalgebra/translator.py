@@ -10,14 +10,19 @@ proper subword prefixes form a small trie, and one decoder row per maximal path 
 every candidate's subword log-probabilities (for MiniLM's tokenizer every primitive is
 ``pickup`` ``_`` WORD, so a single row per prefix does).
 
+Decoding a conjunction takes two decoder passes: only allowed tokens are scored, each pass
+also scores the prefixes one operator further (``X and``: that row extends ``X``'s anyway), and
+a pass runs only the subwords that are new since the last one over its key-value cache.
+
 This module holds the model, its vocabulary and the constrained distribution; fine-tuning with
 reinforcement learning builds on it.
 """
 
 from __future__ import annotations
 
+import inspect
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -123,6 +128,18 @@ class AlgebraVocabulary:
         return self.tokens.index(END)
 
 
+@dataclass
+class MissionContext:
+    """One mission's encoding, and the decoder's key-value cache of the last pass over it
+    with the rows that cache holds (decoding extends them step by step)."""
+
+    hidden: torch.Tensor  # [1, T, d]
+    mask: torch.Tensor  # [1, T]
+    cache: object | None = None
+    cached_rows: list[tuple[int, ...]] | None = None
+    ready: dict[tuple[int, ...], torch.Tensor] = field(default_factory=dict)  # looked ahead
+
+
 def well_formed_next(tokens: tuple[str, ...], prefix: list[int], max_tokens: int,
                      distinct: bool = False) -> list[bool]:
     """Which algebra tokens may follow ``prefix`` so that the expression can still be completed
@@ -213,20 +230,19 @@ class AlgebraDecoder:
     def context(self, mission: str):
         raise NotImplementedError
 
-    def prefix_scores(self, context, prefixes: list[list[int]]) -> torch.Tensor:
+    def prefix_scores(self, context, prefixes: list[list[int]],
+                      allowed: list[list[bool]] | None = None) -> torch.Tensor:
+        """Scores ``[N, C]``; a model may leave the tokens not ``allowed`` unscored."""
         raise NotImplementedError
 
     def next_scores(self, context, prefixes: list[list[int]]) -> torch.Tensor:
         """The constrained scores of the next algebra token after each prefix ``[N, C]``."""
-        return self.constrained(self.prefix_scores(context, prefixes), prefixes)
-
-    def constrained(self, scores: torch.Tensor, prefixes: list[list[int]]) -> torch.Tensor:
-        """Scores with the tokens that cannot follow each prefix set to -inf (well_formed)."""
         if not self.well_formed:
-            return scores
-        allowed = torch.tensor([well_formed_next(self.tokens, p, self.max_tokens, self.distinct)
-                                for p in prefixes], device=scores.device)
-        return scores.masked_fill(~allowed, float("-inf"))
+            return self.prefix_scores(context, prefixes)
+        allowed = [well_formed_next(self.tokens, p, self.max_tokens, self.distinct)
+                   for p in prefixes]
+        scores = self.prefix_scores(context, prefixes, allowed)
+        return scores.masked_fill(~torch.tensor(allowed, device=scores.device), float("-inf"))
 
     def trainable(self, frozen: str) -> list[torch.nn.Parameter]:
         """The parameters fine-tuning updates. ``embeddings``: all but the word embeddings
@@ -329,6 +345,9 @@ class Translator(AlgebraDecoder):
         self.start = model.config.decoder_start_token_id
         if self.start is None:
             raise TranslatorError("the model has no decoder_start_token_id")
+        # the key-value cache argument's name (renamed in transformers 5), None: no cache
+        params = inspect.signature(model.forward).parameters
+        self._cache_arg = next((a for a in ("cache", "past_key_values") if a in params), None)
 
     def encode(self, missions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Encoder states ``[B, T, d]`` and attention mask ``[B, T]`` of the missions."""
@@ -341,74 +360,150 @@ class Translator(AlgebraDecoder):
         hidden = self.model.get_encoder()(input_ids=ids, attention_mask=mask).last_hidden_state
         return hidden, mask
 
-    def context(self, mission: str) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.encode([mission])
+    def context(self, mission: str) -> MissionContext:
+        hidden, mask = self.encode([mission])
+        return MissionContext(hidden, mask)
 
-    def scores(self, hidden: torch.Tensor, mask: torch.Tensor, prefixes: list[list[int]],
-               reduce: str = "mean") -> torch.Tensor:
+    def next_scores(self, context: MissionContext, prefixes: list[list[int]]) -> torch.Tensor:
+        """The constrained scores after each prefix. Each pass also scores the prefixes one
+        one-subword operator further (``X and``), whose rows extend those of ``X`` anyway, and
+        keeps them for the next step of decoding: conjunctive decoding takes two decoder
+        passes, not three."""
+        if not self.well_formed:
+            return self.prefix_scores(context, prefixes)
+        keys = [tuple(p) for p in prefixes]
+        if all(k in context.ready for k in keys):
+            return torch.stack([context.ready[k] for k in keys])
+        queries = list(dict.fromkeys(keys))
+        for k in list(queries):
+            allowed = well_formed_next(self.tokens, list(k), self.max_tokens, self.distinct)
+            queries += [k + (a,) for a, ok in enumerate(allowed) if ok and a != self.end
+                        and len(self.vocab.subwords[a]) == 1 and k + (a,) not in queries]
+        allowed = [well_formed_next(self.tokens, list(q), self.max_tokens, self.distinct)
+                   for q in queries]
+        scores = self.prefix_scores(context, [list(q) for q in queries], allowed)
+        context.ready = {q: scores[i] for i, q in enumerate(queries)}
+        return scores[torch.tensor([queries.index(k) for k in keys], device=scores.device)]
+
+    def scores(self, context: MissionContext, prefixes: list[list[int]], reduce: str = "mean",
+               allowed: list[list[bool]] | None = None) -> torch.Tensor:
         """Mean (or with ``reduce="sum"`` total) subword log-probability of every algebra
-        token after each prefix (algebra token indices so far), ``[N, C]``; ``hidden`` and
-        ``mask`` hold one row per prefix."""
-        v = self.vocab
-        rows, starts = [], []
-        for prefix in prefixes:
-            ids = [self.start] + [i for t in prefix for i in v.subwords[t]]
+        token after each prefix (algebra token indices so far) of one mission, ``[N, C]``.
+        With ``allowed``, only those tokens are scored (the rest -inf), so a prefix after
+        which only ``and`` or the end may come (one subword each) needs no trie path. When
+        this pass's rows extend the rows of the previous pass on ``context`` (as in decoding,
+        step after step), only their new subwords are run, attending over the previous pass's
+        keys and values."""
+        v, n_tokens = self.vocab, len(self.vocab.tokens)
+        starts, wanted, needs = [], [], {}  # needs[i, path]: the subwords prefix i's path needs
+        for i, prefix in enumerate(prefixes):
+            ids = (self.start,) + tuple(s for t in prefix for s in v.subwords[t])
             starts.append(len(ids) - 1)  # the position whose output predicts the next subword
-            rows.extend(ids + list(path) for path in v.paths)
+            wanted.append([c for c in range(n_tokens) if allowed is None or allowed[i][c]])
+            paths = sorted({v.path_of[c] for c in wanted[i] if len(v.subwords[c]) > 1})
+            for path in paths or [None]:
+                needs.setdefault((i, None), ids + v.paths[path] if path is not None else ids)
+                needs[i, path] = ids + v.paths[path] if path is not None else ids
+        # A causal decoder's output at a position depends on the subwords up to it alone, so
+        # one row serves every sequence it begins with (a sample's prefixes at all its steps).
+        rows: list[tuple[int, ...]] = []
+        for seq in sorted(dict.fromkeys(needs.values()), key=len, reverse=True):
+            if not any(r[:len(seq)] == seq for r in rows):
+                rows.append(seq)
+        row_of = {key: next(k for k, r in enumerate(rows) if r[:len(seq)] == seq)
+                  for key, seq in needs.items()}
+        cache, past = self._reuse(context, rows, min(starts))
         width = max(len(r) for r in rows)
         pad = self.model.config.pad_token_id or 0
-        dec = torch.full((len(rows), width), pad, dtype=torch.long)
+        dec = torch.full((len(rows), width - past), pad, dtype=torch.long)
         dec_mask = torch.zeros((len(rows), width), dtype=torch.long)
         for i, r in enumerate(rows):
-            dec[i, :len(r)] = torch.tensor(r)
+            dec[i, :len(r) - past] = torch.tensor(r[past:])
             dec_mask[i, :len(r)] = 1
-        n_paths = len(v.paths)
         # The distinct (row, position) pairs whose next-subword distribution some candidate
         # needs; the LM head runs on those alone (a few of every row's positions).
-        n, pairs, flat, cand = len(prefixes), {}, [], []
+        pairs, flat, cand = {}, [], []
         vocab_size = self.model.get_output_embeddings().out_features
-        for c, (sub, path) in enumerate(zip(v.subwords, v.path_of, strict=True)):
-            for j, s in enumerate(sub):
-                for i in range(n):
-                    key = (i * n_paths + path, starts[i] + j)
+        for i, cs in enumerate(wanted):
+            for c in cs:
+                sub = v.subwords[c]
+                row = row_of[i, v.path_of[c] if len(sub) > 1 else None]
+                for j, s in enumerate(sub):
+                    key = (row, starts[i] + j - past)
                     flat.append(pairs.setdefault(key, len(pairs)) * vocab_size + s)
-                    cand.append(i * len(v.tokens) + c)
+                    cand.append(i * n_tokens + c)
         dev = self.device
         where = tuple(torch.tensor(x, device=dev) for x in zip(*pairs, strict=True))
         head = self.model.get_output_embeddings().register_forward_pre_hook(
             lambda _, args: (args[0][where],) + args[1:])
+        owner = torch.zeros(len(rows), dtype=torch.long, device=dev)
+        extra = {} if cache is None else {self._cache_arg: cache, "use_cache": True}
         try:
-            logits = self.model(encoder_outputs=(hidden.repeat_interleave(n_paths, 0),),
-                                attention_mask=mask.repeat_interleave(n_paths, 0),
-                                decoder_input_ids=dec.to(dev),
-                                decoder_attention_mask=dec_mask.to(dev)).logits
+            logits = self.model(
+                encoder_outputs=(context.hidden[owner],), attention_mask=context.mask[owner],
+                decoder_input_ids=dec.to(dev),
+                decoder_attention_mask=None if bool(dec_mask.all()) else dec_mask.to(dev),
+                **extra).logits
         finally:
             head.remove()
         logp = torch.log_softmax(logits.float(), dim=-1)  # [pairs, vocab]
         picked = logp.flatten()[torch.tensor(flat, device=dev)]
-        total = torch.zeros(n * len(v.tokens), device=dev).index_add(
+        total = torch.zeros(len(prefixes) * n_tokens, device=dev).index_add(
             0, torch.tensor(cand, device=dev), picked)
-        out = total.view(n, len(v.tokens))
+        out = total.view(len(prefixes), n_tokens)
         if reduce == "mean":
             out = out / torch.tensor([len(sub) for sub in v.subwords], device=dev)
+        if allowed is not None:
+            out = out.masked_fill(~torch.tensor(allowed, device=dev), float("-inf"))
         return out
 
-    def prefix_scores(self, context: tuple[torch.Tensor, torch.Tensor],
-                      prefixes: list[list[int]], reduce: str = "mean") -> torch.Tensor:
-        """``scores`` for each prefix after one mission's encoding (``[1, T, d]``, ``[1, T]``),
-        each distinct prefix scored once (samples share most of theirs)."""
-        hidden, mask = context
-        distinct = list(dict.fromkeys(tuple(p) for p in prefixes))
-        index = {p: i for i, p in enumerate(distinct)}
-        s = self.scores(hidden.expand(len(distinct), -1, -1), mask.expand(len(distinct), -1),
-                        [list(p) for p in distinct], reduce)
+    def _reuse(self, context: MissionContext, rows: list[tuple[int, ...]], first_needed: int
+               ) -> tuple[object | None, int]:
+        """(key-value cache for this pass, positions it already holds). The previous pass's
+        cache is reused when every row extends one of its rows by the same number of
+        subwords and no output wanted lies in it; else a fresh one is started (for rows of
+        one length; none for ragged rows, which the next pass could not extend)."""
+        if self._cache_arg is None:
+            return None, 0
+        same_length = len({len(r) for r in rows}) == 1
+        held = context.cached_rows
+        if held and same_length and len(rows[0]) > len(held[0]) \
+                and first_needed >= len(held[0]):
+            past = len(held[0])
+            lookup = {r: k for k, r in enumerate(held)}
+            source = [lookup.get(r[:past]) for r in rows]
+            if None not in source:
+                context.cache.reorder_cache(torch.tensor(source, device=self.device))
+                context.cached_rows = rows
+                return context.cache, past
+        context.cached_rows = rows if same_length else None
+        context.cache = self._new_cache() if same_length else None
+        return context.cache, 0
+
+    def _new_cache(self):
+        from transformers import DynamicCache, EncoderDecoderCache
+
+        return EncoderDecoderCache(DynamicCache(), DynamicCache())
+
+    def prefix_scores(self, context: MissionContext, prefixes: list[list[int]],
+                      allowed: list[list[bool]] | None = None,
+                      reduce: str = "mean") -> torch.Tensor:
+        """``scores`` for each prefix, each distinct prefix scored once (samples share most
+        of theirs)."""
+        index: dict[tuple[int, ...], int] = {}
+        for k, p in enumerate(prefixes):
+            index.setdefault(tuple(p), k)
+        firsts = list(index.values())  # the first row of each distinct prefix
+        s = self.scores(context, [prefixes[k] for k in firsts], reduce,
+                        None if allowed is None else [allowed[k] for k in firsts])
+        index = {p: i for i, p in enumerate(index)}
         return s[torch.tensor([index[tuple(p)] for p in prefixes], device=s.device)]
 
     def subword_log_prob(self, mission: str, seqs: list[list[int]]) -> torch.Tensor:
         """Log-probability of each sequence's subwords under the model's own vocabulary, the
         quantity the paper's cross-entropy loss weights by the reward ``[S]`` (with grad)."""
         s = self.prefix_scores(self.context(mission),
-                               [seq[:t] for seq in seqs for t in range(len(seq))], "sum")
+                               [seq[:t] for seq in seqs for t in range(len(seq))], reduce="sum")
         chosen = torch.tensor([seq[t] for seq in seqs for t in range(len(seq))],
                               device=self.device)
         owner = torch.tensor([k for k, seq in enumerate(seqs) for _ in seq], device=self.device)

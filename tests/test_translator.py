@@ -74,17 +74,15 @@ def naive_scores(tr: Translator, mission: str, prefix: list[int]) -> torch.Tenso
 
 @torch.no_grad()
 def test_batched_scores_equal_each_candidate_scored_alone(translator):
-    hidden, mask = translator.encode([MISSION])
     for prefix in ([], [3], [3, GRAMMARS["conjunctive"].index("and")]):
-        batched = translator.scores(hidden, mask, [prefix])[0]
+        batched = translator.scores(translator.context(MISSION), [prefix])[0]
         torch.testing.assert_close(batched, naive_scores(translator, MISSION, prefix),
                                    atol=1e-5, rtol=1e-4)
 
 
 @torch.no_grad()
 def test_distribution_over_algebra_tokens_sums_to_one(translator):
-    hidden, mask = translator.encode([MISSION])
-    probs = torch.softmax(translator.scores(hidden, mask, [[], [0]]), -1)
+    probs = torch.softmax(translator.scores(translator.context(MISSION), [[], [0]]), -1)
     assert probs.shape == (2, len(GRAMMARS["conjunctive"]))
     torch.testing.assert_close(probs.sum(-1), torch.ones(2))
 
@@ -154,7 +152,7 @@ def test_the_minilm_path_runs():
     text, prob = tr.translate(MISSION)
     assert 0 < prob <= 1 and all(w in GRAMMARS["conjunctive"] for w in text.split())
     np.testing.assert_allclose(
-        torch.softmax(tr.scores(*tr.encode([MISSION]), [[]]), -1).sum().item(), 1.0, rtol=1e-5)
+        torch.softmax(tr.scores(tr.context(MISSION), [[]]), -1).sum().item(), 1.0, rtol=1e-5)
 
 
 def test_finetuning_a_tiny_model_learns_a_first_task(tokenizer):
@@ -276,3 +274,48 @@ def test_frozen_lower_trains_only_the_decoders_top_two_layers_and_head(tokenizer
     assert not any(id(p) in trained for p in model.encoder.parameters())
     assert len(trained) < len(list(model.parameters()))
     assert len(tr.trainable("none")) == len(list(model.parameters()))  # and back again
+
+
+@pytest.mark.parametrize("grammar", ["conjunctive", "extended"])
+def test_well_formed_decoding_matches_candidates_scored_alone(translator, grammar):
+    """Well-formed decoding scores only the allowed tokens, looks one operator ahead and runs
+    only new subwords over the previous pass's key-value cache; the log-probabilities it
+    gives must still be those of each candidate teacher-forced on its own."""
+    from goalgebra.translator import well_formed_next
+
+    tr = Translator(translator.model, translator.tokenizer, grammar=grammar, well_formed=True)
+    gen = torch.Generator().manual_seed(1)
+    seqs, logp, _ = tr.sample_scored(MISSION, 6, generator=gen)
+    with torch.no_grad():
+        for seq, got in zip(seqs, logp, strict=True):
+            want = 0.0
+            for t in range(len(seq)):
+                allowed = torch.tensor(well_formed_next(tr.tokens, seq[:t], tr.max_tokens,
+                                                        tr.distinct))
+                s = naive_scores(tr, MISSION, seq[:t]).masked_fill(~allowed, float("-inf"))
+                want += torch.log_softmax(s, -1)[seq[t]].item()
+            assert got.item() == pytest.approx(want, rel=1e-4, abs=1e-4)
+
+
+@torch.no_grad()
+def test_a_pass_that_extends_the_last_runs_on_its_cache(translator):
+    """Rows that extend the previous pass's rows (in another order) reuse its key-value
+    cache; the scores equal those of a fresh pass."""
+    from goalgebra.translator import well_formed_next
+
+    tr = Translator(translator.model, translator.tokenizer, well_formed=True)
+    if tr._cache_arg is None:
+        pytest.skip("this transformers version takes no key-value cache")
+    and_ = tr.tokens.index("and")
+    first, second = [[3], [5]], [[5, and_], [3, and_]]
+    allowed = [[well_formed_next(tr.tokens, p, tr.max_tokens, tr.distinct) for p in ps]
+               for ps in (first, second)]
+    context = tr.context(MISSION)
+    tr.scores(context, first, allowed=allowed[0])
+    held = context.cached_rows
+    cached = tr.scores(context, second, allowed=allowed[1])
+    assert held is not None and len(context.cached_rows[0]) > len(held[0])  # it extended
+    fresh = tr.scores(tr.context(MISSION), second, allowed=allowed[1])
+    # tight: the tiny random BERT's rows differ by only ~1e-4, a mixed-up cache row as little
+    torch.testing.assert_close(cached, fresh, rtol=0, atol=2e-6)
+    assert torch.isinf(cached[~torch.tensor(allowed[1])]).all()
