@@ -268,13 +268,21 @@ def cmd_finetune(args) -> None:
                             solved_by=args.solved_by, num_distractors=args.distractors,
                             frozen=args.frozen)
     torch.manual_seed(args.seed)
+    if args.design != "seq2seq" and (args.update == "paper" or args.model != "minilm"):
+        raise UsageError(f"--design {args.design} is the pointer translator: it takes neither "
+                         "--update paper nor --model")
     if args.from_:
         translator, source = load_translator(args.from_)
-    else:
+    elif args.design == "seq2seq":
         model, tokenizer = load_seq2seq(args.model, args.init)
         translator = Translator(model, tokenizer, args.grammar,
                                 well_formed=args.update == "default")
         source = {"model": args.model, "init": args.init, "history": []}
+    else:
+        from goalgebra.experiments import make_translator
+
+        translator = make_translator(args.design, args.init, args.grammar)
+        source = {"init": args.init, "history": []}
     values, _ = _values(args)
     result = finetune(translator, make_optimizer(translator, config), args.mission, truth,
                       values, config, log=(lambda _: None) if args.quiet else print)
@@ -304,7 +312,8 @@ def cmd_serial(args) -> None:
                           tasks=args.tasks, grammar=args.grammar,
                           extended_tasks=args.extended_tasks, rehearsal=args.rehearsal,
                           seed=args.seed,
-                          repeat_prior=args.repeat_prior, finetune=tune)
+                          repeat_prior=args.repeat_prior, query_gain=args.query_gain,
+                          finetune=tune)
     old = os.path.join(args.out, "config.json")
     if os.path.exists(old) and load_trials(args.out):
         with open(old) as f:
@@ -312,7 +321,8 @@ def cmd_serial(args) -> None:
                 raise UsageError(f"{args.out} holds trials of another configuration; "
                                  "choose another --out")
     values, _ = _values(args)
-    records = run_serial(config, args.out, values, log=(lambda _: None) if args.quiet else print)
+    records = run_serial(config, args.out, values, log=(lambda _: None) if args.quiet else print,
+                         save_models=args.save_models)
     summary = summarize(records)
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)
@@ -361,9 +371,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--entropy-bonus", type=float, default=0.05)
     p.add_argument("--repeat-prior", type=float, default=10.0)
+    p.add_argument("--query-gain", type=float, default=1.0,
+                   help="pointer designs: initial scale of the attention query's weights")
     p.add_argument("--distractors", type=_count, default=1)
     p.add_argument("--threads", type=_positive, default=1)
     p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--save-models", action="store_true",
+                   help="keep each trial's final translator in OUT/trial-K")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(command_fn=cmd_serial)
 
@@ -407,6 +421,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--feedback", default="logic", choices=["logic", "env"])
     p.add_argument("--update", default="default", choices=["default", "paper"])
     p.add_argument("--init", default="pretrained", choices=["pretrained", "random"])
+    p.add_argument("--design", default="seq2seq", choices=["seq2seq", "copy", "mix"],
+                   help="the encoder-decoder, or the pointer translator's read (pointer.py)")
     p.add_argument("--model", default="minilm", help="minilm, or a Hugging Face name or folder")
     p.add_argument("--grammar", default="conjunctive", choices=["conjunctive", "extended"])
     p.add_argument("--policy", default="exact", choices=["exact", "learned"])

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from goalgebra.algebra import CONJUNCTIONS, EXTENDED, GOALS, describe, equivalent, parse
-from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer
+from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, save_translator
 from goalgebra.translator import AlgebraDecoder, Translator, load_seq2seq
 from goalgebra.values import ValueFunctions
 
@@ -48,6 +48,7 @@ class SerialConfig:
     design: str = "copy"  # copy | mix (pointer reads, see pointer.py) | seq2seq (encoder-decoder)
     init: str = "pretrained"  # pretrained | random
     repeat_prior: float = 10.0  # pointer designs: the initial penalty on a repeated operand
+    query_gain: float = 1.0  # pointer designs: the initial scale of the attention query
     trials: int = 5
     tasks: int = len(CONJUNCTIONS)  # how many of the shuffled order to learn (18: all)
     grammar: str = "conjunctive"  # extended: then also learn EXTENDED[:extended_tasks] ...
@@ -63,12 +64,12 @@ DESIGNS = ("copy", "mix", "seq2seq")
 
 
 def make_translator(design: str, init: str, grammar: str = "conjunctive",
-                    repeat_prior: float = 10.0) -> AlgebraDecoder:
+                    repeat_prior: float = 10.0, query_gain: float = 1.0) -> AlgebraDecoder:
     if design in ("copy", "mix"):
         from goalgebra.pointer import PointerTranslator, load_encoder
 
         return PointerTranslator(*load_encoder(init), grammar, read=design,
-                                 repeat_prior=repeat_prior)
+                                 repeat_prior=repeat_prior, query_gain=query_gain)
     if design == "seq2seq":
         # distinct=False: as the control was measured (runs of 2026-12-13)
         return Translator(*load_seq2seq("minilm", init), grammar, well_formed=True,
@@ -89,13 +90,14 @@ def accuracy(translator: AlgebraDecoder, missions: list[str], truths: list[str])
 
 
 def trial(config: SerialConfig, index: int, values: ValueFunctions,
-          log: Callable[[str], None] = print) -> dict:
-    """One trial of the 18 tasks in series; returns its record (see the module docstring)."""
+          log: Callable[[str], None] = print, save: str | None = None) -> dict:
+    """One trial of the 18 tasks in series; returns its record (see the module docstring).
+    ``save``: a folder for the translator as it ends the series."""
     seed = config.seed * 1000 + index
     order = [CONJUNCTIONS[i] for i in np.random.default_rng(seed).permutation(len(CONJUNCTIONS))]
     torch.manual_seed(seed)
     translator = make_translator(config.design, config.init, config.grammar,
-                                 config.repeat_prior)
+                                 config.repeat_prior, config.query_gain)
     tune = config.finetune
     optimizer = make_optimizer(translator, tune)
     missions = [mission_of(t) for t in CONJUNCTIONS]
@@ -131,20 +133,26 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
             f"other wordings {sum(record['other_wordings'][-1])}/{len(others)}"
             + (f", held-out extended {sum(record['extended_held_out'][-1])}/{len(held_out)}"
                if held_out else ""))
+    if save:
+        save_translator(translator, save, {"design": config.design, "init": config.init,
+                                           "history": [{"serial_trial": index,
+                                                        "order": record["order"]}]})
     return record
 
 
 def run_serial(config: SerialConfig, out: str, values: ValueFunctions,
-               log: Callable[[str], None] = print) -> list[dict]:
+               log: Callable[[str], None] = print, save_models: bool = False) -> list[dict]:
     """All trials, appended to ``out/trials.jsonl`` as each finishes; trials already in the file
-    (an interrupted run) are kept and not run again."""
+    (an interrupted run) are kept and not run again. ``save_models``: each trial's translator
+    at the end of its series in ``out/trial-K``."""
     os.makedirs(out, exist_ok=True)
     path = os.path.join(out, "trials.jsonl")
     done = load_trials(out)
     with open(os.path.join(out, "config.json"), "w") as f:
         json.dump(asdict(config), f, indent=2)
     for index in range(len(done), config.trials):
-        record = trial(config, index, values, log)
+        record = trial(config, index, values, log,
+                       os.path.join(out, f"trial-{index}") if save_models else None)
         with open(path, "a") as f:
             f.write(json.dumps(record) + "\n")
         done.append(record)

@@ -29,6 +29,7 @@ import torch
 
 from goalgebra.algebra import AlgebraError, Expr, canonical, equivalent, parse
 from goalgebra.feedback import env_reward, logic_reward
+from goalgebra.pointer import READS, PointerTranslator
 from goalgebra.rollout import RoomBatch
 from goalgebra.translator import FROZEN, AlgebraDecoder, Translator, TranslatorError, load_seq2seq
 from goalgebra.values import ComposedPolicy, ValueFunctions
@@ -175,20 +176,27 @@ def make_optimizer(translator: AlgebraDecoder, config: FinetuneConfig) -> torch.
 
 # --- saving and loading a fine-tuned translator -------------------------------------------
 
-def save_translator(translator: Translator, out: str, source: dict) -> None:
+def save_translator(translator: AlgebraDecoder, out: str, source: dict) -> None:
+    """Weights (safetensors), the model's and tokenizer's configs and ``translator.json``
+    (how to decode, the design, what it was trained on) in ``out``."""
     from safetensors.torch import save_model
 
     os.makedirs(out, exist_ok=True)
     save_model(translator.model, os.path.join(out, "model.safetensors"))
-    translator.model.config.save_pretrained(out)
+    meta = {"grammar": translator.grammar, "max_tokens": translator.max_tokens,
+            "well_formed": translator.well_formed, "distinct": translator.distinct}
+    if isinstance(translator, PointerTranslator):
+        translator.model.encoder.config.save_pretrained(out)
+        meta["design"] = translator.model.read
+    else:
+        translator.model.config.save_pretrained(out)
+        meta["design"] = "seq2seq"
     translator.tokenizer.save_pretrained(out)
     with open(os.path.join(out, "translator.json"), "w") as f:
-        json.dump({"grammar": translator.grammar, "max_tokens": translator.max_tokens,
-                   "well_formed": translator.well_formed, "distinct": translator.distinct,
-                   **source}, f, indent=2)
+        json.dump({**meta, **source}, f, indent=2)
 
 
-def load_translator(folder: str) -> tuple[Translator, dict]:
+def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
     """A translator saved by ``save_translator``; TranslatorError if the folder is broken."""
     from safetensors import SafetensorError
     from safetensors.torch import load_model
@@ -201,17 +209,32 @@ def load_translator(folder: str) -> tuple[Translator, dict]:
         raise TranslatorError(f"{folder} is not a saved translator (no translator.json)") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise TranslatorError(f"{meta_path} is corrupt: {error}") from None
-    if meta.get("model") == "minilm":  # the architecture from the package, weights from here
-        model, tokenizer = load_seq2seq("minilm", init="random")
+    design = meta.get("design", "seq2seq")
+    if design in READS:  # a pointer translator: encoder architecture and tokenizer from here
+        from transformers import AutoTokenizer, BertConfig, BertModel
+
+        try:
+            encoder = BertModel(BertConfig.from_pretrained(folder), add_pooling_layer=False)
+            tokenizer = AutoTokenizer.from_pretrained(folder)
+        except (OSError, ValueError) as error:
+            raise TranslatorError(f"cannot rebuild the encoder in {folder}: {error}") from None
+        translator = PointerTranslator(encoder, tokenizer, meta["grammar"], meta["max_tokens"],
+                                       meta.get("well_formed", True), read=design)
+    elif design != "seq2seq":
+        raise TranslatorError(f"{meta_path}: unknown design {design!r}")
+    elif meta.get("model") == "minilm":  # the architecture from the package, weights from here
+        translator = Translator(*load_seq2seq("minilm", init="random"), meta["grammar"],
+                                meta["max_tokens"], meta.get("well_formed", False),
+                                meta.get("distinct", False))
     else:
-        model, tokenizer = _from_folder(folder)
+        translator = Translator(*_from_folder(folder), meta["grammar"], meta["max_tokens"],
+                                meta.get("well_formed", False), meta.get("distinct", False))
     try:
-        load_model(model, os.path.join(folder, "model.safetensors"), strict=True)
+        load_model(translator.model, os.path.join(folder, "model.safetensors"), strict=True)
     except (SafetensorError, RuntimeError, OSError) as error:
         first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise TranslatorError(f"{folder}/model.safetensors does not load: {first}") from None
-    return Translator(model, tokenizer, meta["grammar"], meta["max_tokens"],
-                      meta.get("well_formed", False), meta.get("distinct", False)), meta
+    return translator, meta
 
 
 def _from_folder(folder: str):

@@ -60,7 +60,7 @@ class PointerNet(nn.Module):
 
     def __init__(self, encoder: nn.Module, n_tokens: int, max_tokens: int,
                  primitive_ids: list[list[int]], read: str = "copy", repeat_prior: float = 10.0,
-                 scale: float = 20.0):
+                 scale: float = 20.0, query_gain: float = 1.0):
         super().__init__()
         if read not in READS:
             raise TranslatorError(f"read must be one of {', '.join(READS)}, not {read!r}")
@@ -73,6 +73,8 @@ class PointerNet(nn.Module):
         self.previous_word = nn.Linear(d, d)  # a primitive last token, read through its word
         nn.init.normal_(self.previous_word.weight, std=0.02)
         self.query = nn.Linear(d, d)
+        with torch.no_grad():  # > 1: attention logits that spread from the start, so that the
+            self.query.weight.mul_(query_gain)  # first updates move where it looks (see README)
         self.key = nn.Linear(d, d)
         self.operators = nn.Linear(d, n_tokens)  # used for the non-primitive tokens only
         self.log_scale = nn.Parameter(torch.tensor(float(scale)).log())
@@ -128,7 +130,7 @@ class PointerTranslator(AlgebraDecoder):
 
     def __init__(self, encoder: nn.Module, tokenizer, grammar: str = "conjunctive",
                  max_tokens: int | None = None, well_formed: bool = True, read: str = "copy",
-                 repeat_prior: float = 10.0):
+                 repeat_prior: float = 10.0, query_gain: float = 1.0):
         if grammar not in GRAMMARS:
             raise TranslatorError(f"grammar must be one of {', '.join(GRAMMARS)}")
         max_tokens = max_tokens or MAX_TOKENS[grammar]
@@ -136,7 +138,8 @@ class PointerTranslator(AlgebraDecoder):
         ids = [tokenizer(w, add_special_tokens=False)["input_ids"] for w in words]
         # distinct=False: the learned repeat penalty plays that part here
         super().__init__(PointerNet(encoder, len(GRAMMARS[grammar]), max_tokens, ids, read,
-                                    repeat_prior), grammar, max_tokens, well_formed, False)
+                                    repeat_prior, query_gain=query_gain),
+                         grammar, max_tokens, well_formed, False)
         self.tokenizer = tokenizer
         if self.tokens[:len(PRIMITIVES)] != PRIMITIVES:
             raise TranslatorError("the grammar must start with the primitives, in order")

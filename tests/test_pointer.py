@@ -86,3 +86,34 @@ def test_missions_in_series_are_babyai_wordings():
     from goalgebra.experiments import mission_of
     for task in CONJUNCTIONS:
         assert equivalent(satisfiable(parse_mission(mission_of(task))), task)
+
+
+def test_a_pointer_translator_is_fine_tuned_saved_and_read_back_by_the_cli(encoder, tmp_path):
+    from goalgebra.finetune import load_translator, save_translator
+
+    tr = make(encoder, read="mix", repeat_prior=0.0)
+    with torch.no_grad():
+        tr.model.step.add_(torch.randn_like(tr.model.step))  # weights unlike a fresh one's
+    save_translator(tr, str(tmp_path / "saved"), {"init": "pretrained"})
+    back, meta = load_translator(str(tmp_path / "saved"))
+    assert meta["design"] == "mix" and type(back) is type(tr)
+    for mission in ("pick up the red ball", "grab the grey key"):
+        assert back.translate(mission) == pytest.approx(tr.translate(mission))
+
+    run = [sys.executable, "-m", "goalgebra.cli"]
+    out = str(tmp_path / "cli")
+    result = subprocess.run(run + ["finetune", "--design", "copy", "--mission",
+                                   "pick up the green key", "--solved-by", "equivalence",
+                                   "--check-every", "1", "--max-steps", "30", "--quiet",
+                                   "--out", out], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "solved in" in result.stdout and "not solved" not in result.stdout
+    result = subprocess.run(run + ["translate", "--model", out, "pick up the green key"],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    text = result.stdout.split("\t")[0]
+    assert set(text.split(" and ")) == {"pickup_green", "pickup_key"}
+    result = subprocess.run(run + ["finetune", "--design", "copy", "--update", "paper",
+                                   "--mission", "pick up the red ball", "--out", out + "2"],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and "pointer translator" in result.stderr
