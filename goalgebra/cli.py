@@ -307,7 +307,7 @@ def cmd_serial(args) -> None:
                           check_episodes=0 if args.solved_by == "equivalence" else 100,
                           check_every=args.check_every, max_steps=args.max_steps,
                           on_equal=args.on_equal, lr=args.lr, entropy_bonus=args.entropy_bonus,
-                          num_distractors=args.distractors)
+                          num_distractors=args.distractors, frozen=args.frozen)
     config = SerialConfig(design=args.design, init=args.init, trials=args.trials,
                           tasks=args.tasks, grammar=args.grammar,
                           extended_tasks=args.extended_tasks, rehearsal=args.rehearsal,
@@ -371,6 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--entropy-bonus", type=float, default=0.05)
     p.add_argument("--repeat-prior", type=float, default=10.0)
+    p.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder", "lower"],
+                   help="parameters kept as initialised (default: the design's; encoder)")
     p.add_argument("--query-gain", type=float, default=1.0,
                    help="pointer designs: initial scale of the attention query's weights")
     p.add_argument("--distractors", type=_count, default=1)
@@ -437,7 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solved-by", default="rollouts", choices=["rollouts", "equivalence"])
     p.add_argument("--distractors", type=_count, default=1)
     p.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder", "lower"],
-                   help="parameters kept as initialised (default: embeddings; with "
+                   help="parameters kept as initialised (default: encoder; with "
                         "--update paper: none)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(command_fn=cmd_finetune)

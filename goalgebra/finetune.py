@@ -51,7 +51,7 @@ class FinetuneConfig:
     solved_by: str = "rollouts"  # rollouts (the paper's check) | equivalence (stricter)
     num_distractors: int = 1
     on_equal: str = "skip"  # all rewards equal: skip | entropy (failed alike: entropy step)
-    frozen: str | None = None  # none | embeddings | encoder; None: see make_optimizer
+    frozen: str | None = None  # none | embeddings | encoder | lower; None: see make_optimizer
     seed: int = 0
 
     def __post_init__(self):
@@ -165,7 +165,8 @@ def finetune(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, missi
 def make_optimizer(translator: AlgebraDecoder, config: FinetuneConfig) -> torch.optim.Optimizer:
     """AdamW over what ``config.frozen`` leaves trainable (None: the translator's default,
     everything for the paper's update). Freezing the seq2seq model's word embeddings, a third
-    of its parameters, cut a step's time by a third (their dense gradient and update)."""
+    of its parameters, cut a step's time by a third (their dense gradient and update); the
+    encoder's too (the default), by a further ~15%."""
     frozen = config.frozen or ("none" if config.update == "paper" else translator.default_frozen)
     params = translator.trainable(frozen)
     try:  # the fused kernel is ~6x faster than the per-tensor loop on 37M parameters

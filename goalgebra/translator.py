@@ -334,7 +334,10 @@ class Translator(AlgebraDecoder):
     """A seq2seq model constrained to the algebra's tokens: each algebra token is scored by
     the mean log-probability of its subwords, all candidates in one batched decoder pass."""
 
-    default_frozen = "embeddings"
+    # The encoder (and the word embeddings it shares with the decoder and head) kept as
+    # pretrained: env feedback solved a first task in 19/20 seeds this way, 17/20 training the
+    # encoder too (frozen="embeddings"), and a step is ~15% cheaper (benchmarks/RESULTS.md).
+    default_frozen = "encoder"
 
     def __init__(self, model, tokenizer, grammar: str = "conjunctive",
                  max_tokens: int | None = None, well_formed: bool = False,
