@@ -40,6 +40,9 @@ def test_decoding_emits_well_formed_algebra_and_a_normalised_distribution(encode
     torch.testing.assert_close(probs.sum(-1), torch.ones(3))
     torch.testing.assert_close(logp, tr.log_prob("pick up the red ball", seqs)[0])
     assert sum(p.numel() for p in tr.trainable("encoder")) < 1e6  # the encoder is frozen
+    sharper = make(encoder, read=read, query_gain=5.0)  # same seed: only the query is scaled
+    torch.testing.assert_close(sharper.model.query.weight, 5 * tr.model.query.weight)
+    torch.testing.assert_close(sharper.model.key.weight, tr.model.key.weight)
 
 
 def test_the_copy_read_prefers_the_missions_words_before_any_training(encoder):
