@@ -215,20 +215,28 @@ class PickUpObjEnv(RoomGridLevel):
 
     def objects_reachable(self) -> bool:
         """BabyAI's ``check_objs_reachable`` on the encoded room: every object borders a cell
-        that the agent can walk to without moving anything."""
+        that the agent can walk to without moving anything. A flood fill over the cells as the
+        bits of one integer (cell x, y is bit x * height + y; the room's walls border it, so a
+        shift never wraps onto a walkable cell)."""
         codes = self._static[..., 0]
-        walkable = set(zip(*np.nonzero(codes == OBJECT_TO_IDX["empty"]), strict=True))
-        reached, stack = set(), [tuple(self.agent_pos)]
-        while stack:
-            cell = stack.pop()
-            if cell in reached or cell not in walkable:
-                continue
-            reached.add(cell)
-            x, y = cell
-            stack += [(x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)]
+        h = codes.shape[1]
+
+        def bits(mask: np.ndarray) -> int:
+            return int.from_bytes(np.packbits(mask.ravel(), bitorder="little").tobytes(), "little")
+
+        def around(cells: int) -> int:
+            return cells << 1 | cells >> 1 | cells << h | cells >> h
+
+        walkable = bits(codes == OBJECT_TO_IDX["empty"])
+        x, y = self.agent_pos
+        reached = (1 << int(x * h + y)) & walkable
+        while True:
+            grown = (reached | around(reached)) & walkable
+            if grown == reached:
+                break
+            reached = grown
         is_object = GOAL_OF_CELL[codes, self._static[..., 1]] != NO_GOAL
-        objects = zip(*np.nonzero(is_object), strict=True)
-        return all({(x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)} & reached for x, y in objects)
+        return all(around(1 << int(i)) & reached for i in np.flatnonzero(is_object))
 
     # --- gymnasium API --------------------------------------------------------------------
 

@@ -121,7 +121,7 @@ class ExactValues:
         self._cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         masks = np.array([[m >> g & 1 for g in range(NUM_GOALS)]
                           for m in PRIMITIVE_MASKS.values()], dtype=bool)
-        self._primitive_masks = torch.from_numpy(masks)[None, :, :, None]  # [1, 9, G, 1]
+        self._primitive_masks = masks[None, :, :, None]  # [1, 9, G, 1]
 
     def state_steps(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per observation, ``steps [B, A, O]`` from the agent's state and ``kinds [B, O]``,
@@ -158,9 +158,10 @@ class ExactValues:
     def goal_values(self, obs: np.ndarray, task_rewards: np.ndarray) -> torch.Tensor:
         """Qbar [B, G, A] of the task whose reward for reaching goal g is ``task_rewards[g]``."""
         steps, kinds = self.state_steps(obs)
-        return self._goal_values(steps, kinds, np.asarray(task_rewards, dtype=np.float64))
+        return torch.from_numpy(
+            self._goal_values(steps, kinds, np.asarray(task_rewards, dtype=np.float64)))
 
-    def _goal_values(self, steps, kinds, task_rewards) -> torch.Tensor:
+    def _goal_values(self, steps, kinds, task_rewards) -> np.ndarray:
         g = np.arange(NUM_GOALS)
         own = kinds[:, None, :] == g[None, :, None]  # [B, G, O]
         terminal = np.where(own, task_rewards[g][None, :, None], self.rewards.rbar_min)
@@ -169,14 +170,16 @@ class ExactValues:
             endless = self.rewards.step / (1 - self.rewards.gamma)
             ends_now = (steps == 1).any(axis=-1)[:, None, :]  # a pickup in front of an object
             q = np.where(ends_now, q, np.maximum(q, endless))
-        return torch.from_numpy(q.astype(np.float32))
+        return q.astype(np.float32)
 
     def __call__(self, obs: np.ndarray) -> dict[str, torch.Tensor]:
         steps, kinds = self.state_steps(obs)
         r = self.rewards
         q_max = self._goal_values(steps, kinds, np.full(NUM_GOALS, r.success))
         q_min = self._goal_values(steps, kinds, np.full(NUM_GOALS, r.failure))
-        prims = torch.where(self._primitive_masks, q_max[:, None], q_min[:, None])
+        # numpy, not torch, for arrays this small: torch's thread pool costs more than the op
+        # when the other core is busy (2.8 ms a call measured so)
+        prims = torch.from_numpy(np.where(self._primitive_masks, q_max[:, None], q_min[:, None]))
         values = {name: prims[:, i] for i, name in enumerate(VALUE_FUNCTIONS[:-2])}
-        values["MAX"], values["MIN"] = q_max, q_min
+        values["MAX"], values["MIN"] = torch.from_numpy(q_max), torch.from_numpy(q_min)
         return values
