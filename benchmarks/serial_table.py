@@ -24,16 +24,17 @@ def main(runs: list[str]) -> None:
         steps, zero, other = (s["mean_steps_per_task"], s["zero_shot_mean"],
                               s["other_wordings_mean"])
         print(f"| {os.path.basename(os.path.normpath(run))} | {s['trials']} | "
-              f"{steps[0]:.1f} / {steps[1]:.1f} / {steps[-1]:.1f} | "
+              f"{steps[0]:.1f} / {steps[1] if len(steps) > 1 else float('nan'):.1f} / "
+              f"{steps[-1]:.1f} | "
               f"{_pct(s['task2_reduction'])} / {_pct(s['last_reduction'])} | "
-              f"{s['solved_at_zero_after_third']:.0%} | "
+              f"{_pct(s['solved_at_zero_after_third'])} | "
               f"{zero[0]:.2f} / {zero[1]:.2f} / {zero[-1]:.2f} | "
               f"{sum(s['zero_shot_dips_per_trial'])} | {other[0]:.2f} / {other[-1]:.2f} | "
               f"{s['unsolved']} |")
 
 
-def _pct(x: float) -> str:
-    return "n/a" if x != x else f"{x:.0%}"
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None or x != x else f"{x:.0%}"
 
 
 if __name__ == "__main__":

@@ -134,9 +134,11 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
             + (f", held-out extended {sum(record['extended_held_out'][-1])}/{len(held_out)}"
                if held_out else ""))
     if save:
-        save_translator(translator, save, {"design": config.design, "init": config.init,
-                                           "history": [{"serial_trial": index,
-                                                        "order": record["order"]}]})
+        source = {"design": config.design, "init": config.init,
+                  "history": [{"serial_trial": index, "order": record["order"]}]}
+        if config.design == "seq2seq":
+            source["model"] = "minilm"  # how load_translator rebuilds it (shared embeddings)
+        save_translator(translator, save, source)
     return record
 
 
@@ -180,10 +182,11 @@ def summarize(records: list[dict]) -> dict:
         "trials": len(records),
         "mean_steps_per_task": mean.round(1).tolist(),
         "total_steps_median": statistics.median(steps.sum(1).tolist()),
-        "task2_reduction": float(1 - mean[1] / first),
+        "task2_reduction": float(1 - mean[1] / first) if len(mean) > 1 else None,
         "last_reduction": float(1 - mean[-1] / first),
         "unsolved": int(sum(not s for r in records for s in r["solved"])),
-        "solved_at_zero_after_third": float((steps[:, 3:] == 0).mean()),
+        "solved_at_zero_after_third": float((steps[:, 3:] == 0).mean())
+        if steps.shape[1] > 3 else None,
         "zero_shot_mean": zero.mean(0).round(3).tolist(),
         "zero_shot_final": zero[:, -1].round(3).tolist(),
         "zero_shot_dips_per_trial": dips,

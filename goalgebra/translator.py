@@ -405,8 +405,9 @@ class Translator(AlgebraDecoder):
             wanted.append([c for c in range(n_tokens) if allowed is None or allowed[i][c]])
             paths = sorted({v.path_of[c] for c in wanted[i] if len(v.subwords[c]) > 1})
             for path in paths or [None]:
-                needs.setdefault((i, None), ids + v.paths[path] if path is not None else ids)
-                needs[i, path] = ids + v.paths[path] if path is not None else ids
+                seq = ids + v.paths[path] if path is not None else ids
+                needs.setdefault((i, None), seq)  # any row of prefix i serves 1-subword tokens
+                needs[i, path] = seq
         # A causal decoder's output at a position depends on the subwords up to it alone, so
         # one row serves every sequence it begins with (a sample's prefixes at all its steps).
         rows: list[tuple[int, ...]] = []
@@ -439,11 +440,12 @@ class Translator(AlgebraDecoder):
         where = tuple(torch.tensor(x, device=dev) for x in zip(*pairs, strict=True))
         head = self.model.get_output_embeddings().register_forward_pre_hook(
             lambda _, args: (args[0][where],) + args[1:])
-        owner = torch.zeros(len(rows), dtype=torch.long, device=dev)
         extra = {} if cache is None else {self._cache_arg: cache, "use_cache": True}
+        n_rows = len(rows)
         try:
             logits = self.model(
-                encoder_outputs=(context.hidden[owner],), attention_mask=context.mask[owner],
+                encoder_outputs=(context.hidden.expand(n_rows, -1, -1),),
+                attention_mask=context.mask.expand(n_rows, -1),
                 decoder_input_ids=dec.to(dev),
                 decoder_attention_mask=None if bool(dec_mask.all()) else dec_mask.to(dev),
                 **extra).logits

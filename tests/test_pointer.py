@@ -120,3 +120,12 @@ def test_a_pointer_translator_is_fine_tuned_saved_and_read_back_by_the_cli(encod
                                    "--mission", "pick up the red ball", "--out", out + "2"],
                             capture_output=True, text=True)
     assert result.returncode == 2 and "pointer translator" in result.stderr
+
+
+def test_a_series_of_one_task_summarises_without_ratios(encoder, tmp_path):
+    from goalgebra.experiments import SerialConfig, run_serial, summarize
+
+    config = SerialConfig(design="copy", trials=1, tasks=1)
+    summary = summarize(run_serial(config, str(tmp_path), ExactValues(), log=lambda _: None))
+    assert summary["task2_reduction"] is None and summary["solved_at_zero_after_third"] is None
+    assert len(summary["zero_shot_mean"]) == 2
