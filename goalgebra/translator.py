@@ -377,16 +377,20 @@ class Translator(AlgebraDecoder):
         keys = [tuple(p) for p in prefixes]
         if all(k in context.ready for k in keys):
             return torch.stack([context.ready[k] for k in keys])
-        queries = list(dict.fromkeys(keys))
-        for k in list(queries):
-            allowed = well_formed_next(self.tokens, list(k), self.max_tokens, self.distinct)
-            queries += [k + (a,) for a, ok in enumerate(allowed) if ok and a != self.end
-                        and len(self.vocab.subwords[a]) == 1 and k + (a,) not in queries]
-        allowed = [well_formed_next(self.tokens, list(q), self.max_tokens, self.distinct)
-                   for q in queries]
-        scores = self.prefix_scores(context, [list(q) for q in queries], allowed)
+        def allowed_after(q: tuple[int, ...]) -> list[bool]:
+            return well_formed_next(self.tokens, list(q), self.max_tokens, self.distinct)
+
+        allowed = {k: allowed_after(k) for k in keys}  # the queries, in order, and theirs
+        for k in list(allowed):
+            for a, ok in enumerate(allowed[k]):
+                child = k + (a,)
+                if ok and a != self.end and len(self.vocab.subwords[a]) == 1 \
+                        and child not in allowed:
+                    allowed[child] = allowed_after(child)
+        queries = list(allowed)
+        scores = self.prefix_scores(context, [list(q) for q in queries], list(allowed.values()))
         context.ready = {q: scores[i] for i, q in enumerate(queries)}
-        return scores[torch.tensor([queries.index(k) for k in keys], device=scores.device)]
+        return torch.stack([context.ready[k] for k in keys])
 
     def scores(self, context: MissionContext, prefixes: list[list[int]], reduce: str = "mean",
                allowed: list[list[bool]] | None = None) -> torch.Tensor:
