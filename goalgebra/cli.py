@@ -21,6 +21,8 @@ from goalgebra.algebra import (
     satisfiable,
 )
 from goalgebra.dqn import CheckpointError  # noqa: E402  (cheap: no model is built)
+from goalgebra.experiments import DESIGNS  # noqa: E402  (the same: tens of ms)
+from goalgebra.translator import FROZEN  # noqa: E402
 
 
 class UsageError(Exception):
@@ -350,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("serial", help="the 18 tasks learned in series: steps and zero-shot")
-    p.add_argument("--design", default="copy", choices=["copy", "mix", "seq2seq"])
+    p.add_argument("--design", default="copy", choices=DESIGNS)
     p.add_argument("--init", default="pretrained", choices=["pretrained", "random"])
     p.add_argument("--feedback", default="logic", choices=["logic", "env"])
     p.add_argument("--policy", default="exact", choices=["exact", "learned"])
@@ -371,7 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--entropy-bonus", type=float, default=0.05)
     p.add_argument("--repeat-prior", type=float, default=10.0)
-    p.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder", "lower"],
+    p.add_argument("--frozen", default=None, choices=FROZEN,
                    help="parameters kept as initialised (default: the design's; encoder)")
     p.add_argument("--query-gain", type=float, default=1.0,
                    help="pointer designs: initial scale of the attention query's weights")
@@ -423,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--feedback", default="logic", choices=["logic", "env"])
     p.add_argument("--update", default="default", choices=["default", "paper"])
     p.add_argument("--init", default="pretrained", choices=["pretrained", "random"])
-    p.add_argument("--design", default="seq2seq", choices=["seq2seq", "copy", "mix"],
+    p.add_argument("--design", default="seq2seq", choices=DESIGNS,
                    help="the encoder-decoder, or the pointer translator's read (pointer.py)")
     p.add_argument("--model", default="minilm", help="minilm, or a Hugging Face name or folder")
     p.add_argument("--grammar", default="conjunctive", choices=["conjunctive", "extended"])
@@ -438,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="steps between solved checks (the paper: 100)")
     p.add_argument("--solved-by", default="rollouts", choices=["rollouts", "equivalence"])
     p.add_argument("--distractors", type=_count, default=1)
-    p.add_argument("--frozen", default=None, choices=["none", "embeddings", "encoder", "lower"],
+    p.add_argument("--frozen", default=None, choices=FROZEN,
                    help="parameters kept as initialised (default: encoder; with "
                         "--update paper: none)")
     p.add_argument("--quiet", action="store_true")

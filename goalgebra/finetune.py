@@ -210,6 +210,8 @@ def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
         raise TranslatorError(f"{folder} is not a saved translator (no translator.json)") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise TranslatorError(f"{meta_path} is corrupt: {error}") from None
+    if not isinstance(meta, dict) or not {"grammar", "max_tokens"} <= meta.keys():
+        raise TranslatorError(f"{meta_path} is corrupt: no grammar or max_tokens")
     design = meta.get("design", "seq2seq")
     if design in READS:  # a pointer translator: encoder architecture and tokenizer from here
         from transformers import AutoTokenizer, BertConfig, BertModel
@@ -221,15 +223,13 @@ def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
             raise TranslatorError(f"cannot rebuild the encoder in {folder}: {error}") from None
         translator = PointerTranslator(encoder, tokenizer, meta["grammar"], meta["max_tokens"],
                                        meta.get("well_formed", True), read=design)
-    elif design != "seq2seq":
-        raise TranslatorError(f"{meta_path}: unknown design {design!r}")
-    elif meta.get("model") == "minilm":  # the architecture from the package, weights from here
-        translator = Translator(*load_seq2seq("minilm", init="random"), meta["grammar"],
-                                meta["max_tokens"], meta.get("well_formed", False),
-                                meta.get("distinct", False))
-    else:
-        translator = Translator(*_from_folder(folder), meta["grammar"], meta["max_tokens"],
+    elif design == "seq2seq":  # minilm: the architecture from the package, weights from here
+        model_and_tokenizer = (load_seq2seq("minilm", init="random")
+                               if meta.get("model") == "minilm" else _from_folder(folder))
+        translator = Translator(*model_and_tokenizer, meta["grammar"], meta["max_tokens"],
                                 meta.get("well_formed", False), meta.get("distinct", False))
+    else:
+        raise TranslatorError(f"{meta_path}: unknown design {design!r}")
     try:
         load_model(translator.model, os.path.join(folder, "model.safetensors"), strict=True)
     except (SafetensorError, RuntimeError, OSError) as error:

@@ -189,6 +189,9 @@ def test_saved_translator_round_trip_and_broken_folders(tokenizer, tmp_path):
                             timeout=300)
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert "does not load" in result.stderr.strip().splitlines()[-1]
+    (tmp_path / "t" / "translator.json").write_text("[]")
+    with pytest.raises(TranslatorError, match="corrupt"):
+        load_translator(str(tmp_path / "t"))
 
 
 @pytest.mark.parametrize("distinct", [False, True])
