@@ -14,8 +14,8 @@ from goalgebra.experiments import load_trials, summarize
 def main(runs: list[str]) -> None:
     print("| run | trials | steps task 1 / 2 / last (mean) | task 2 / last reduction | "
           "solved at 0 after the 3rd | zero-shot before / after 1 / after all | dips | "
-          "other wordings before / after all | unsolved |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "other wordings before / after all | synonyms before / after all | unsolved |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for run in runs:
         records = load_trials(run)
         if not records:
@@ -30,7 +30,11 @@ def main(runs: list[str]) -> None:
               f"{_pct(s['solved_at_zero_after_third'])} | "
               f"{zero[0]:.2f} / {zero[1]:.2f} / {zero[-1]:.2f} | "
               f"{sum(s['zero_shot_dips_per_trial'])} | {other[0]:.2f} / {other[-1]:.2f} | "
-              f"{s['unsolved']} |")
+              f"{_ends(s['synonyms_mean'])} | {s['unsolved']} |")
+
+
+def _ends(accuracies: list[float] | None) -> str:
+    return "n/a" if not accuracies else f"{accuracies[0]:.2f} / {accuracies[-1]:.2f}"
 
 
 def _pct(x: float | None) -> str:

@@ -304,6 +304,10 @@ def cmd_serial(args) -> None:
     from goalgebra.experiments import SerialConfig, load_trials, run_serial, summarize
     from goalgebra.finetune import FinetuneConfig
 
+    if args.design == "seq2seq" and (args.distinct or args.end_prior is not None
+                                     or args.query_gain != 1.0):
+        raise UsageError("--distinct, --end-prior and --query-gain are options of the pointer "
+                         "designs (copy, mix), not of seq2seq")
     torch.set_num_threads(args.threads)
     tune = FinetuneConfig(feedback=args.feedback, solved_by=args.solved_by,
                           check_episodes=0 if args.solved_by == "equivalence" else 100,
@@ -315,7 +319,7 @@ def cmd_serial(args) -> None:
                           extended_tasks=args.extended_tasks, rehearsal=args.rehearsal,
                           seed=args.seed,
                           repeat_prior=args.repeat_prior, query_gain=args.query_gain,
-                          finetune=tune)
+                          distinct=args.distinct, end_prior=args.end_prior, finetune=tune)
     old = os.path.join(args.out, "config.json")
     if os.path.exists(old) and load_trials(args.out):
         with open(old) as f:
@@ -377,6 +381,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parameters kept as initialised (default: the design's; encoder)")
     p.add_argument("--query-gain", type=float, default=1.0,
                    help="pointer designs: initial scale of the attention query's weights")
+    p.add_argument("--distinct", action="store_true",
+                   help="pointer designs: decoding forbids a repeated operand (x and x)")
+    p.add_argument("--end-prior", type=float, default=None, metavar="LOGIT",
+                   help="pointer designs: start the operator head at zero with END this many "
+                        "logits ahead (default: random head)")
     p.add_argument("--distractors", type=_count, default=1)
     p.add_argument("--threads", type=_positive, default=1)
     p.add_argument("--out", required=True, metavar="DIR")

@@ -32,6 +32,12 @@ OTHER_WORDINGS = ("grab the {color} {type}", "fetch a {color} {type}",
                   "bring me the {color} {type}")
 """Missions worded unlike BabyAI, for zero-shot reading only."""
 
+SYNONYMS = {"grey": "gray", "purple": "violet", "ball": "sphere", "box": "container"}
+"""Goal words replaced by a common synonym in BabyAI's template ("pick up the violet sphere"),
+for zero-shot reading only: a pointer matching the mission's words to the primitives' own words
+reads these only through what its word embeddings know. (No synonym for red, green, blue,
+yellow or key: none came to mind as common as these.)"""
+
 
 def mission_of(task: str) -> str:
     """BabyAI's wording of a conjunction with one object of that kind in the room."""
@@ -49,6 +55,8 @@ class SerialConfig:
     init: str = "pretrained"  # pretrained | random
     repeat_prior: float = 10.0  # pointer designs: the initial penalty on a repeated operand
     query_gain: float = 1.0  # pointer designs: the initial scale of the attention query
+    distinct: bool = False  # pointer designs: decoding forbids a repeated operand
+    end_prior: float | None = None  # pointer designs: zero operator head, END this far ahead
     trials: int = 5
     tasks: int = len(CONJUNCTIONS)  # how many of the shuffled order to learn (18: all)
     grammar: str = "conjunctive"  # extended: then also learn EXTENDED[:extended_tasks] ...
@@ -64,12 +72,14 @@ DESIGNS = ("copy", "mix", "seq2seq")
 
 
 def make_translator(design: str, init: str, grammar: str = "conjunctive",
-                    repeat_prior: float = 10.0, query_gain: float = 1.0) -> AlgebraDecoder:
+                    repeat_prior: float = 10.0, query_gain: float = 1.0, distinct: bool = False,
+                    end_prior: float | None = None) -> AlgebraDecoder:
     if design in ("copy", "mix"):
         from goalgebra.pointer import PointerTranslator, load_encoder
 
         return PointerTranslator(*load_encoder(init), grammar, read=design,
-                                 repeat_prior=repeat_prior, query_gain=query_gain)
+                                 repeat_prior=repeat_prior, query_gain=query_gain,
+                                 distinct=distinct, end_prior=end_prior)
     if design == "seq2seq":
         # distinct=False: as the control was measured (runs of 2026-12-13)
         return Translator(*load_seq2seq("minilm", init), grammar, well_formed=True,
@@ -97,13 +107,17 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
     order = [CONJUNCTIONS[i] for i in np.random.default_rng(seed).permutation(len(CONJUNCTIONS))]
     torch.manual_seed(seed)
     translator = make_translator(config.design, config.init, config.grammar,
-                                 config.repeat_prior, config.query_gain)
+                                 config.repeat_prior, config.query_gain, config.distinct,
+                                 config.end_prior)
     tune = config.finetune
     optimizer = make_optimizer(translator, tune)
     missions = [mission_of(t) for t in CONJUNCTIONS]
     others = [w.format(color=c, type=t) for w in OTHER_WORDINGS
               for c, t in map(_kind, CONJUNCTIONS)]
     other_truths = [t for _ in OTHER_WORDINGS for t in CONJUNCTIONS]
+    renamed = [(c, t) for c, t in map(_kind, CONJUNCTIONS) if c in SYNONYMS or t in SYNONYMS]
+    synonyms = [f"pick up the {SYNONYMS.get(c, c)} {SYNONYMS.get(t, t)}" for c, t in renamed]
+    synonym_truths = [CONJUNCTIONS[GOALS.index(kind)] for kind in renamed]
     series = [(mission_of(t), t) for t in order[:config.tasks]]
     held_out: list[str] = []
     if config.grammar == "extended":
@@ -113,12 +127,14 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
     def read_all() -> None:
         record["zero_shot"].append(accuracy(translator, missions, list(CONJUNCTIONS)))
         record["other_wordings"].append(accuracy(translator, others, other_truths))
+        record["synonyms"].append(accuracy(translator, synonyms, synonym_truths))
         if held_out:
             record["extended_held_out"].append(
                 accuracy(translator, [describe(t) for t in held_out], held_out))
 
     record = {"trial": index, "seed": seed, "order": [t for _, t in series], "steps": [],
-              "solved": [], "zero_shot": [], "other_wordings": [], "extended_held_out": []}
+              "solved": [], "zero_shot": [], "other_wordings": [], "synonyms": [],
+              "extended_held_out": []}
     read_all()
     for k, (mission, task) in enumerate(series):
         run = FinetuneConfig(**{**asdict(tune), "seed": seed * 100 + k})
@@ -130,7 +146,8 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
         log(f"trial {index} task {k + 1:2d} '{mission}': "
             f"{'solved' if result['solved'] else 'NOT solved'} in {result['steps']} steps; "
             f"zero-shot {sum(record['zero_shot'][-1])}/18, "
-            f"other wordings {sum(record['other_wordings'][-1])}/{len(others)}"
+            f"other wordings {sum(record['other_wordings'][-1])}/{len(others)}, "
+            f"synonyms {sum(record['synonyms'][-1])}/{len(synonyms)}"
             + (f", held-out extended {sum(record['extended_held_out'][-1])}/{len(held_out)}"
                if held_out else ""))
     if save:
@@ -191,7 +208,14 @@ def summarize(records: list[dict]) -> dict:
         "zero_shot_final": zero[:, -1].round(3).tolist(),
         "zero_shot_dips_per_trial": dips,
         "other_wordings_mean": other.mean(0).round(3).tolist(),
-        "extended_held_out_mean": np.array(
-            [[sum(z) / len(z) for z in r.get("extended_held_out", [])] for r in records]
-        ).mean(0).round(3).tolist() if records[0].get("extended_held_out") else None,
+        "synonyms_mean": _mean_accuracy(records, "synonyms"),
+        "extended_held_out_mean": _mean_accuracy(records, "extended_held_out"),
     }
+
+
+def _mean_accuracy(records: list[dict], key: str) -> list[float] | None:
+    """Mean over trials of the accuracy after each task on ``key``'s missions; None where the
+    records do not hold them (runs made before they were read)."""
+    if not records[0].get(key):
+        return None
+    return np.array([[sum(z) / len(z) for z in r[key]] for r in records]).mean(0).round(3).tolist()

@@ -222,7 +222,8 @@ def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
         except (OSError, ValueError) as error:
             raise TranslatorError(f"cannot rebuild the encoder in {folder}: {error}") from None
         translator = PointerTranslator(encoder, tokenizer, meta["grammar"], meta["max_tokens"],
-                                       meta.get("well_formed", True), read=design)
+                                       meta.get("well_formed", True), read=design,
+                                       distinct=meta.get("distinct", False))
     elif design == "seq2seq":  # minilm: the architecture from the package, weights from here
         model_and_tokenizer = (load_seq2seq("minilm", init="random")
                                if meta.get("model") == "minilm" else _from_folder(folder))

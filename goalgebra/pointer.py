@@ -15,6 +15,13 @@ word in the encoder's (pretrained) word-embedding space.
 probe the transfer issue describes) has to learn to focus before its output means anything.
 The encoder and the word embeddings stay as initialised (``frozen="encoder"``): ~0.45M
 parameters are trained.
+
+``end_prior`` starts the operator head at zero weights with END ``end_prior`` above the other
+operators, so that before any training every mission reads as its likeliest primitive alone,
+with the same odds for "and" everywhere: what the first task teaches about "and" then holds for
+every mission, where a random head's per-mission odds made it hold for some (and made the
+first task solved before training in about half the trials, by chance). ``distinct`` forbids
+a repeated operand in decoding (x and x = x) instead of learning the repeat penalty.
 """
 
 from __future__ import annotations
@@ -130,19 +137,26 @@ class PointerTranslator(AlgebraDecoder):
 
     def __init__(self, encoder: nn.Module, tokenizer, grammar: str = "conjunctive",
                  max_tokens: int | None = None, well_formed: bool = True, read: str = "copy",
-                 repeat_prior: float = 10.0, query_gain: float = 1.0):
+                 repeat_prior: float = 10.0, query_gain: float = 1.0, distinct: bool = False,
+                 end_prior: float | None = None):
         if grammar not in GRAMMARS:
             raise TranslatorError(f"grammar must be one of {', '.join(GRAMMARS)}")
         max_tokens = max_tokens or MAX_TOKENS[grammar]
         words = [p.removeprefix("pickup_") for p in PRIMITIVES]
         ids = [tokenizer(w, add_special_tokens=False)["input_ids"] for w in words]
-        # distinct=False: the learned repeat penalty plays that part here
+        # distinct=False: the learned repeat penalty plays that part (True: decoding forbids it)
         super().__init__(PointerNet(encoder, len(GRAMMARS[grammar]), max_tokens, ids, read,
                                     repeat_prior, query_gain=query_gain),
-                         grammar, max_tokens, well_formed, False)
+                         grammar, max_tokens, well_formed, distinct)
         self.tokenizer = tokenizer
         if self.tokens[:len(PRIMITIVES)] != PRIMITIVES:
             raise TranslatorError("the grammar must start with the primitives, in order")
+        if end_prior is not None:  # the same odds for every mission: one primitive, then END
+            operators = self.model.operators
+            with torch.no_grad():
+                operators.weight.zero_()
+                operators.bias.zero_()
+                operators.bias[self.end] = end_prior
 
     def context(self, mission: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if not isinstance(mission, str) or not mission.strip():

@@ -82,6 +82,9 @@ def test_serial_and_plot_refuse_bad_folders_in_one_line(tmp_path):
     result = subprocess.run(run + ["plot", str(tmp_path / "nothing")], capture_output=True,
                             text=True)
     assert result.returncode == 2 and "no finished trial" in result.stderr
+    result = subprocess.run(run + ["serial", "--design", "seq2seq", "--end-prior", "1",
+                                   "--out", str(tmp_path / "new")], capture_output=True, text=True)
+    assert result.returncode == 2 and "pointer designs" in result.stderr
 
 
 def test_missions_in_series_are_babyai_wordings():
@@ -129,3 +132,45 @@ def test_a_series_of_one_task_summarises_without_ratios(encoder, tmp_path):
     summary = summarize(run_serial(config, str(tmp_path), ExactValues(), log=lambda _: None))
     assert summary["task2_reduction"] is None and summary["solved_at_zero_after_third"] is None
     assert len(summary["zero_shot_mean"]) == 2
+
+
+def test_the_end_prior_reads_each_mission_as_one_primitive_with_the_same_odds_of_and(encoder):
+    from goalgebra.experiments import mission_of
+
+    tr = make(encoder, read="mix", distinct=True, end_prior=0.5)
+    and_ = tr.tokens.index("and")
+    for task in CONJUNCTIONS:
+        mission = mission_of(task)
+        text = tr.translate(mission)[0]
+        assert " " not in text and text.removeprefix("pickup_") in mission.split()
+        first = tr.tokens.index(text)
+        after = tr.next_scores(tr.context(mission), [[first]])[0]
+        assert (after[tr.end] - after[and_]).item() == pytest.approx(0.5)
+    seqs = tr.sample("pick up the red ball", 64, generator=torch.Generator().manual_seed(0))
+    for seq in seqs:  # distinct: no operand twice
+        operands = [t for t in seq if t < len(PRIMITIVES)]
+        assert len(operands) == len(set(operands))
+
+
+def test_one_task_learned_with_the_end_prior_reads_every_mission(encoder, tmp_path):
+    """The transfer experiment's headline in miniature: after the first task (5 steps, the
+    check interval) the 18 missions are all read right, so the second costs 0 steps."""
+    from goalgebra.experiments import SerialConfig, run_serial
+    from goalgebra.finetune import load_translator
+
+    config = SerialConfig(design="mix", repeat_prior=0.0, distinct=True, end_prior=0.5,
+                          trials=1, tasks=2)
+    config.finetune.lr, config.finetune.entropy_bonus, config.finetune.check_every = \
+        3e-3, 0.05, 5
+    record = run_serial(config, str(tmp_path), ExactValues(), log=lambda _: None,
+                        save_models=True)[0]
+    assert sum(record["zero_shot"][0]) == 0 and record["steps"] == [5, 0]
+    assert all(record["zero_shot"][1]) and all(record["other_wordings"][1])
+    back, meta = load_translator(str(tmp_path / "trial-0"))
+    assert back.distinct and meta["distinct"]
+    from goalgebra.plots import plot_serial
+
+    plot_serial([str(tmp_path)], str(tmp_path / "figure.png"))
+    rows = [r.split(",") for r in (tmp_path / "figure.csv").read_text().splitlines()]
+    assert rows[0][4] == "synonyms_mean" and len(rows) == 1 + 3  # before, after 1, after 2
+    assert float(rows[2][2]) == 1.0 and rows[2][5] == "5.00"
