@@ -305,9 +305,9 @@ def cmd_serial(args) -> None:
     from goalgebra.finetune import FinetuneConfig
 
     if args.design == "seq2seq" and (args.distinct or args.end_prior is not None
-                                     or args.query_gain != 1.0):
-        raise UsageError("--distinct, --end-prior and --query-gain are options of the pointer "
-                         "designs (copy, mix), not of seq2seq")
+                                     or args.query_gain != 1.0 or args.coverage):
+        raise UsageError("--distinct, --end-prior, --coverage and --query-gain are options of "
+                         "the pointer designs (copy, mix), not of seq2seq")
     torch.set_num_threads(args.threads)
     tune = FinetuneConfig(feedback=args.feedback, solved_by=args.solved_by,
                           check_episodes=0 if args.solved_by == "equivalence" else 100,
@@ -319,7 +319,8 @@ def cmd_serial(args) -> None:
                           extended_tasks=args.extended_tasks, rehearsal=args.rehearsal,
                           seed=args.seed,
                           repeat_prior=args.repeat_prior, query_gain=args.query_gain,
-                          distinct=args.distinct, end_prior=args.end_prior, finetune=tune)
+                          distinct=args.distinct, end_prior=args.end_prior,
+                          coverage=args.coverage, finetune=tune)
     old = os.path.join(args.out, "config.json")
     if os.path.exists(old) and load_trials(args.out):
         with open(old) as f:
@@ -386,6 +387,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--end-prior", type=float, default=None, metavar="LOGIT",
                    help="pointer designs: start the operator head at zero with END this many "
                         "logits ahead (default: random head)")
+    p.add_argument("--coverage", type=float, default=0.0, metavar="C",
+                   help="pointer designs: lower the attention on words already read out as "
+                        "operands by C times their match (default 0: off)")
     p.add_argument("--distractors", type=_count, default=1)
     p.add_argument("--threads", type=_positive, default=1)
     p.add_argument("--out", required=True, metavar="DIR")

@@ -57,6 +57,7 @@ class SerialConfig:
     query_gain: float = 1.0  # pointer designs: the initial scale of the attention query
     distinct: bool = False  # pointer designs: decoding forbids a repeated operand
     end_prior: float | None = None  # pointer designs: zero operator head, END this far ahead
+    coverage: float = 0.0  # pointer designs: attention kept off words read out as operands
     trials: int = 5
     tasks: int = len(CONJUNCTIONS)  # how many of the shuffled order to learn (18: all)
     grammar: str = "conjunctive"  # extended: then also learn EXTENDED[:extended_tasks] ...
@@ -73,13 +74,13 @@ DESIGNS = ("copy", "mix", "seq2seq")
 
 def make_translator(design: str, init: str, grammar: str = "conjunctive",
                     repeat_prior: float = 10.0, query_gain: float = 1.0, distinct: bool = False,
-                    end_prior: float | None = None) -> AlgebraDecoder:
+                    end_prior: float | None = None, coverage: float = 0.0) -> AlgebraDecoder:
     if design in ("copy", "mix"):
         from goalgebra.pointer import PointerTranslator, load_encoder
 
         return PointerTranslator(*load_encoder(init), grammar, read=design,
                                  repeat_prior=repeat_prior, query_gain=query_gain,
-                                 distinct=distinct, end_prior=end_prior)
+                                 distinct=distinct, end_prior=end_prior, coverage=coverage)
     if design == "seq2seq":
         # distinct=False: as the control was measured (runs of 2026-12-13)
         return Translator(*load_seq2seq("minilm", init), grammar, well_formed=True,
@@ -108,7 +109,7 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
     torch.manual_seed(seed)
     translator = make_translator(config.design, config.init, config.grammar,
                                  config.repeat_prior, config.query_gain, config.distinct,
-                                 config.end_prior)
+                                 config.end_prior, config.coverage)
     tune = config.finetune
     optimizer = make_optimizer(translator, tune)
     missions = [mission_of(t) for t in CONJUNCTIONS]

@@ -189,6 +189,7 @@ def save_translator(translator: AlgebraDecoder, out: str, source: dict) -> None:
     if isinstance(translator, PointerTranslator):
         translator.model.encoder.config.save_pretrained(out)
         meta["design"] = translator.model.read
+        meta["coverage"] = translator.model.coverage
     else:
         translator.model.config.save_pretrained(out)
         meta["design"] = "seq2seq"
@@ -223,7 +224,8 @@ def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
             raise TranslatorError(f"cannot rebuild the encoder in {folder}: {error}") from None
         translator = PointerTranslator(encoder, tokenizer, meta["grammar"], meta["max_tokens"],
                                        meta.get("well_formed", True), read=design,
-                                       distinct=meta.get("distinct", False))
+                                       distinct=meta.get("distinct", False),
+                                       coverage=meta.get("coverage", 0.0))
     elif design == "seq2seq":  # minilm: the architecture from the package, weights from here
         model_and_tokenizer = (load_seq2seq("minilm", init="random")
                                if meta.get("model") == "minilm" else _from_folder(folder))

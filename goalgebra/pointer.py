@@ -3,7 +3,8 @@ at its words; each primitive is scored by how much the pointed-at words are the 
 word in the encoder's (pretrained) word-embedding space.
 
     "pick up the red ball" --MiniLM--> states h_t, word embeddings e_t
-    step k:  a = softmax_t(q_k . W h_t)     q_k = step query + last token (a primitive read
+    step k:  a = softmax_t(q_k . W h_t - c * sum_{w used} cos+(e_t, e(w)))
+                                            q_k = step query + last token (a primitive read
                                                   through its word's embedding)
       read="copy": score(pickup_w) = s * sum_t a_t cos(e_t, e(w)) - r * [w already used]
       read="mix":  score(pickup_w) = s * cos(sum_t a_t e_t, e(w)) - r * [w already used]
@@ -22,6 +23,9 @@ with the same odds for "and" everywhere: what the first task teaches about "and"
 every mission, where a random head's per-mission odds made it hold for some (and made the
 first task solved before training in about half the trials, by chance). ``distinct`` forbids
 a repeated operand in decoding (x and x = x) instead of learning the repeat penalty.
+``coverage`` (c, fixed) keeps the attention off the words already read out as operands, so
+that "pick up the red sphere" after ``pickup_red`` attends to "sphere" rather than to a mix
+still holding "red" (whose nearest unused primitive is ``pickup_blue``).
 """
 
 from __future__ import annotations
@@ -67,11 +71,12 @@ class PointerNet(nn.Module):
 
     def __init__(self, encoder: nn.Module, n_tokens: int, max_tokens: int,
                  primitive_ids: list[list[int]], read: str = "copy", repeat_prior: float = 10.0,
-                 scale: float = 20.0, query_gain: float = 1.0):
+                 scale: float = 20.0, query_gain: float = 1.0, coverage: float = 0.0):
         super().__init__()
         if read not in READS:
             raise TranslatorError(f"read must be one of {', '.join(READS)}, not {read!r}")
         self.read = read
+        self.coverage = float(coverage)
         d = encoder.config.hidden_size
         self.encoder = encoder
         self.step = nn.Parameter(torch.randn(max_tokens, d) * 0.02)
@@ -118,10 +123,13 @@ class PointerNet(nn.Module):
         last[is_prim] = prims[previous[is_prim]]
         q = self.step[step] + self.previous(previous) + self.previous_word(last)  # [N, d]
         logits = self.query(q) @ self.key(states).T / states.shape[-1] ** 0.5  # [N, T]
-        attention = torch.softmax(logits.masked_fill(~mask, float("-inf")), -1)
         unit = nn.functional.normalize(prims, dim=-1)
+        word_match = nn.functional.normalize(words, dim=-1) @ unit.T  # [T, 9]
+        if self.coverage:  # words already read out as operands draw less attention
+            logits = logits - self.coverage * (used @ word_match.clamp(min=0).T)
+        attention = torch.softmax(logits.masked_fill(~mask, float("-inf")), -1)
         if self.read == "copy":  # how strongly the attended words are each primitive's word
-            match = attention @ (nn.functional.normalize(words, dim=-1) @ unit.T)  # [N, 9]
+            match = attention @ word_match  # [N, 9]
         else:  # "mix": how close the mix of the attended words is to each primitive's word
             match = nn.functional.normalize(attention @ words, dim=-1) @ unit.T
         out = self.operators(attention @ states + q)
@@ -138,7 +146,7 @@ class PointerTranslator(AlgebraDecoder):
     def __init__(self, encoder: nn.Module, tokenizer, grammar: str = "conjunctive",
                  max_tokens: int | None = None, well_formed: bool = True, read: str = "copy",
                  repeat_prior: float = 10.0, query_gain: float = 1.0, distinct: bool = False,
-                 end_prior: float | None = None):
+                 end_prior: float | None = None, coverage: float = 0.0):
         if grammar not in GRAMMARS:
             raise TranslatorError(f"grammar must be one of {', '.join(GRAMMARS)}")
         max_tokens = max_tokens or MAX_TOKENS[grammar]
@@ -146,7 +154,7 @@ class PointerTranslator(AlgebraDecoder):
         ids = [tokenizer(w, add_special_tokens=False)["input_ids"] for w in words]
         # distinct=False: the learned repeat penalty plays that part (True: decoding forbids it)
         super().__init__(PointerNet(encoder, len(GRAMMARS[grammar]), max_tokens, ids, read,
-                                    repeat_prior, query_gain=query_gain),
+                                    repeat_prior, query_gain=query_gain, coverage=coverage),
                          grammar, max_tokens, well_formed, distinct)
         self.tokenizer = tokenizer
         if self.tokens[:len(PRIMITIVES)] != PRIMITIVES:

@@ -97,13 +97,13 @@ def test_missions_in_series_are_babyai_wordings():
 def test_a_pointer_translator_is_fine_tuned_saved_and_read_back_by_the_cli(encoder, tmp_path):
     from goalgebra.finetune import load_translator, save_translator
 
-    tr = make(encoder, read="mix", repeat_prior=0.0)
+    tr = make(encoder, read="mix", repeat_prior=0.0, coverage=5.0)
     with torch.no_grad():
         tr.model.step.add_(torch.randn_like(tr.model.step))  # weights unlike a fresh one's
     save_translator(tr, str(tmp_path / "saved"), {"init": "pretrained"})
     back, meta = load_translator(str(tmp_path / "saved"))
-    assert meta["design"] == "mix" and type(back) is type(tr)
-    for mission in ("pick up the red ball", "grab the grey key"):
+    assert meta["design"] == "mix" and type(back) is type(tr) and back.model.coverage == 5.0
+    for mission in ("pick up the red ball", "grab the grey key", "pick up the red sphere"):
         assert back.translate(mission) == pytest.approx(tr.translate(mission))
 
     run = [sys.executable, "-m", "goalgebra.cli"]
@@ -152,20 +152,30 @@ def test_the_end_prior_reads_each_mission_as_one_primitive_with_the_same_odds_of
         assert len(operands) == len(set(operands))
 
 
+def test_coverage_keeps_the_second_operand_off_the_word_already_read(encoder):
+    mission, first = "pick up the red sphere", PRIMITIVES.index("pickup_red")
+    for coverage, second in [(0.0, "pickup_blue"), (5.0, "pickup_ball")]:  # before training
+        tr = make(encoder, read="mix", distinct=True, end_prior=0.5, coverage=coverage)
+        scores = tr.next_scores(tr.context(mission), [[first, tr.tokens.index("and")]])[0]
+        assert tr.tokens[int(scores.argmax())] == second
+
+
 def test_one_task_learned_with_the_end_prior_reads_every_mission(encoder, tmp_path):
     """The transfer experiment's headline in miniature: after the first task (5 steps, the
-    check interval) the 18 missions are all read right, so the second costs 0 steps."""
+    check interval) the 18 missions, the other wordings and the synonym missions are all read
+    right, so the second task costs 0 steps."""
     from goalgebra.experiments import SerialConfig, run_serial
     from goalgebra.finetune import load_translator
 
     config = SerialConfig(design="mix", repeat_prior=0.0, distinct=True, end_prior=0.5,
-                          trials=1, tasks=2)
+                          coverage=5.0, trials=1, tasks=2)
     config.finetune.lr, config.finetune.entropy_bonus, config.finetune.check_every = \
         3e-3, 0.05, 5
     record = run_serial(config, str(tmp_path), ExactValues(), log=lambda _: None,
                         save_models=True)[0]
     assert sum(record["zero_shot"][0]) == 0 and record["steps"] == [5, 0]
     assert all(record["zero_shot"][1]) and all(record["other_wordings"][1])
+    assert all(record["synonyms"][1])  # "pick up the violet sphere", ...
     back, meta = load_translator(str(tmp_path / "trial-0"))
     assert back.distinct and meta["distinct"]
     from goalgebra.plots import plot_serial
