@@ -35,8 +35,10 @@ OTHER_WORDINGS = ("grab the {color} {type}", "fetch a {color} {type}",
 SYNONYMS = {"grey": "gray", "purple": "violet", "ball": "sphere", "box": "container"}
 """Goal words replaced by a common synonym in BabyAI's template ("pick up the violet sphere"),
 for zero-shot reading only: a pointer matching the mission's words to the primitives' own words
-reads these only through what its word embeddings know. (No synonym for red, green, blue,
-yellow or key: none came to mind as common as these.)"""
+reads these only through what its word embeddings know. Chosen after looking at MiniLM's input
+embeddings, so they measure reading through embeddings that know the word: "crimson" and
+"scarlet" lie nearer purple and yellow than red there, and key has no synonym, so red, green,
+blue, yellow and key keep their own words."""
 
 
 def mission_of(task: str) -> str:
