@@ -222,10 +222,13 @@ def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
             tokenizer = AutoTokenizer.from_pretrained(folder)
         except (OSError, ValueError) as error:
             raise TranslatorError(f"cannot rebuild the encoder in {folder}: {error}") from None
-        translator = PointerTranslator(encoder, tokenizer, meta["grammar"], meta["max_tokens"],
-                                       meta.get("well_formed", True), read=design,
-                                       distinct=meta.get("distinct", False),
-                                       coverage=meta.get("coverage", 0.0))
+        try:
+            translator = PointerTranslator(encoder, tokenizer, meta["grammar"],
+                                           meta["max_tokens"], meta.get("well_formed", True),
+                                           read=design, distinct=meta.get("distinct", False),
+                                           coverage=meta.get("coverage", 0.0))
+        except (TypeError, ValueError) as error:  # e.g. a coverage that is not a number
+            raise TranslatorError(f"{meta_path} is corrupt: {error}") from None
     elif design == "seq2seq":  # minilm: the architecture from the package, weights from here
         model_and_tokenizer = (load_seq2seq("minilm", init="random")
                                if meta.get("model") == "minilm" else _from_folder(folder))

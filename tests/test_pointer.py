@@ -105,6 +105,12 @@ def test_a_pointer_translator_is_fine_tuned_saved_and_read_back_by_the_cli(encod
     assert meta["design"] == "mix" and type(back) is type(tr) and back.model.coverage == 5.0
     for mission in ("pick up the red ball", "grab the grey key", "pick up the red sphere"):
         assert back.translate(mission) == pytest.approx(tr.translate(mission))
+    from goalgebra.translator import TranslatorError
+
+    meta_path = tmp_path / "saved" / "translator.json"
+    meta_path.write_text(json.dumps({**json.loads(meta_path.read_text()), "coverage": "lots"}))
+    with pytest.raises(TranslatorError, match="corrupt"):
+        load_translator(str(tmp_path / "saved"))
 
     run = [sys.executable, "-m", "goalgebra.cli"]
     out = str(tmp_path / "cli")
