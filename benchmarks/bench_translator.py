@@ -18,11 +18,14 @@ import time
 import numpy as np
 import torch
 
+from goalgebra.algebra import truth_of
+from goalgebra.decoding import FROZEN
 from goalgebra.exact import ExactValues
 from goalgebra.feedback import env_reward
-from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, train_step, truth_of
+from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, train_step
 from goalgebra.rollout import RoomBatch
-from goalgebra.translator import FROZEN, Translator, load_seq2seq
+from goalgebra.seq2seq import Seq2SeqConfig
+from goalgebra.translator import build_translator
 
 MISSION = "pick up the red ball"
 SETTINGS = [  # (feedback, update, solved_by)
@@ -42,11 +45,12 @@ def main() -> None:
     parser.add_argument("--settings", nargs="*", default=None,
                         help="feedback/update/solved_by keys to run (default: all)")
     parser.add_argument("--no-timing", action="store_true")
-    parser.add_argument("--frozen", default=None, choices=list(FROZEN))
+    parser.add_argument("--frozen", default="default", choices=["default", *FROZEN])
     parser.add_argument("--repeats", action="store_true",
                         help="let an operand repeat (x and x), as before 2026-12-13")
-    parser.add_argument("--lr", type=float, default=FinetuneConfig.lr)
-    parser.add_argument("--entropy-bonus", type=float, default=FinetuneConfig.entropy_bonus)
+    # the encoder-decoder's first-task settings (the pointer's best are FinetuneConfig's own)
+    parser.add_argument("--lr", type=float, default=1e-4)
+    parser.add_argument("--entropy-bonus", type=float, default=0.01)
     parser.add_argument("--out", default="benchmarks/results/translator.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -59,12 +63,12 @@ def main() -> None:
         runs = []
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             torch.manual_seed(seed)
-            model, tok = load_seq2seq("minilm")
-            tr = Translator(model, tok, well_formed=update == "default",
-                            distinct=not args.repeats)
+            tr = build_translator(Seq2SeqConfig(well_formed=update == "default",
+                                                distinct=not args.repeats))
             config = FinetuneConfig(feedback=feedback, update=update, seed=seed, max_steps=100,
                                     check_every=10, solved_by=solved_by, frozen=args.frozen,
-                                    lr=args.lr, entropy_bonus=args.entropy_bonus)
+                                    lr=args.lr, entropy_bonus=args.entropy_bonus,
+                                    check_episodes=100, on_equal="skip")
             out = finetune(tr, make_optimizer(tr, config), MISSION, truth, values, config,
                            log=lambda _: None)
             runs.append({"seed": seed, "solved": out["solved"], "steps": out["steps"],
@@ -78,9 +82,9 @@ def main() -> None:
         _write(args.out, results)
         return
     torch.manual_seed(0)
-    model, tok = load_seq2seq("minilm")
-    tr = Translator(model, tok, well_formed=True)
-    config = FinetuneConfig(feedback="logic", frozen=args.frozen)
+    tr = build_translator(Seq2SeqConfig(distinct=True))
+    config = FinetuneConfig(feedback="logic", frozen=args.frozen, lr=args.lr,
+                            entropy_bonus=args.entropy_bonus, on_equal="skip")
     optimizer = make_optimizer(tr, config)
     rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
     reward_rooms = RoomBatch(50)

@@ -19,9 +19,12 @@ import time
 import numpy as np
 import torch
 
+from goalgebra import storage
 from goalgebra.algebra import CONJUNCTIONS, EXTENDED, PRIMITIVES
-from goalgebra.dqn import LearnedValues, load_run, make_config, train
+from goalgebra.dqn import make_config
+from goalgebra.dqn_run import load_run, train
 from goalgebra.exact import ExactValues
+from goalgebra.qnets import LearnedValues
 from goalgebra.rollout import evaluate
 from goalgebra.values import ComposedPolicy
 
@@ -42,12 +45,13 @@ def main() -> None:
         tag = "" if args.rbar_min == -0.1 else f"-rbar{args.rbar_min:g}"
         run = os.path.join(args.out, f"d{args.distractors}{tag}-s{seed}")
         start = time.perf_counter()
-        if not os.path.exists(os.path.join(run, "state.json")):
+        if not storage.has_version(run):
             train(make_config(num_distractors=args.distractors, seed=seed,
                               max_steps=args.max_steps, rbar_min=args.rbar_min), run,
                   progress=False)
         wall = time.perf_counter() - start
-        config, learners, _, state = load_run(run)
+        saved = load_run(run)
+        learners, state = saved.learners, saved.meta
         learned = LearnedValues(learners)
         exact = ExactValues()
         result = {"seed": seed, "distractors": args.distractors, "rbar_min": args.rbar_min,

@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 import sys
 
-from goalgebra.experiments import load_trials, summarize
+from goalgebra.serial import load_trials, summarize
 
 
 def main(runs: list[str]) -> None:

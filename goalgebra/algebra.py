@@ -27,6 +27,12 @@ VALUE_FUNCTIONS: tuple[str, ...] = PRIMITIVES + ("MAX", "MIN")
 ALL_GOALS_MASK = (1 << NUM_GOALS) - 1
 
 
+def goal_attributes() -> tuple[tuple[int, ...], ...]:
+    """Each goal's colour and type as one-hot features ``[goals][colours + types]``."""
+    return tuple(tuple(int(word == c) for word in COLORS) + tuple(int(word == t) for word in TYPES)
+                 for c, t in GOALS)
+
+
 def goal_index(color: str, type_: str) -> int:
     return GOALS.index((color, type_))
 
@@ -395,3 +401,49 @@ def parse_mission(text: str) -> Expr:
         result.append(Phrase(tuple(c for c in COLORS if c in colors),
                              tuple(t for t in TYPES if t in types)).expr())
     return disjunction(*result)
+
+
+def truth_of(mission: str) -> str:
+    """The ground-truth expression of a mission worded in the mission grammar, canonical."""
+    return canonical(satisfiable(parse_mission(mission)))
+
+
+# --- the missions of the transfer experiment ----------------------------------------------
+
+
+def kind_of(task: str) -> tuple[str, str]:
+    """The (colour, type) of one of the 18 conjunctions."""
+    return GOALS[CONJUNCTIONS.index(task)]
+
+
+def mission_of(task: str) -> str:
+    """BabyAI's wording of a conjunction with one object of that kind in the room."""
+    color, type_ = kind_of(task)
+    return f"pick up the {color} {type_}"
+
+
+OTHER_WORDINGS = ("grab the {color} {type}", "fetch a {color} {type}",
+                  "bring me the {color} {type}")
+"""Missions worded unlike BabyAI, for zero-shot reading only."""
+
+SYNONYMS = {"grey": "gray", "purple": "violet", "ball": "sphere", "box": "container"}
+"""Goal words replaced by a common synonym in BabyAI's template ("pick up the violet sphere"),
+for zero-shot reading only: a pointer matching the mission's words to the primitives' own words
+reads these only through what its word embeddings know. Chosen after looking at MiniLM's input
+embeddings, so they measure reading through embeddings that know the word: "crimson" and
+"scarlet" lie nearer purple and yellow than red there, and key has no synonym, so red, green,
+blue, yellow and key keep their own words."""
+
+
+def reading_sets() -> dict[str, tuple[list[str], list[str]]]:
+    """The missions read after each task of a series, as (missions, truths): the 18 in
+    BabyAI's wording, the 54 in ``OTHER_WORDINGS`` and the 14 with a ``SYNONYMS`` word."""
+    kinds = [kind_of(t) for t in CONJUNCTIONS]
+    renamed = [(c, t) for c, t in kinds if c in SYNONYMS or t in SYNONYMS]
+    return {
+        "zero_shot": ([mission_of(t) for t in CONJUNCTIONS], list(CONJUNCTIONS)),
+        "other_wordings": ([w.format(color=c, type=t) for w in OTHER_WORDINGS for c, t in kinds],
+                           [t for _ in OTHER_WORDINGS for t in CONJUNCTIONS]),
+        "synonyms": ([f"pick up the {SYNONYMS.get(c, c)} {SYNONYMS.get(t, t)}"
+                      for c, t in renamed], [CONJUNCTIONS[GOALS.index(k)] for k in renamed]),
+    }

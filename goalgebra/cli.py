@@ -1,4 +1,9 @@
-"""The ``goalgebra`` command."""
+"""The ``goalgebra`` command: follow language instructions by composing value functions.
+
+Settings come from named presets (dataclasses); an option given on the command line replaces
+one field of the preset, so a plain command runs the preset (``best`` for translators, as
+measured in benchmarks/RESULTS.md). Bad input gets one line on stderr and exit status 2.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,6 @@ import argparse
 import json
 import os
 import sys
-from dataclasses import asdict
 
 from goalgebra.algebra import (
     TASK_SETS,
@@ -19,10 +23,12 @@ from goalgebra.algebra import (
     parse,
     parse_mission,
     satisfiable,
+    truth_of,
 )
-from goalgebra.dqn import CheckpointError  # noqa: E402  (cheap: no model is built)
-from goalgebra.experiments import DESIGNS  # noqa: E402  (the same: tens of ms)
-from goalgebra.translator import FROZEN  # noqa: E402
+from goalgebra.storage import CheckpointError
+
+DEFAULT_TRANSLATOR = os.path.join("runs", "translator")
+"""Where ``finetune`` and ``reproduce`` leave the translator that ``follow`` uses by default."""
 
 
 class UsageError(Exception):
@@ -36,7 +42,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _at_least(minimum: int):
     """An argparse type: a whole number no smaller than ``minimum``."""
-    def parse(text: str) -> int:
+    def parse_int(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
@@ -44,31 +50,145 @@ def _at_least(minimum: int):
         if value < minimum:
             raise argparse.ArgumentTypeError(f"{text!r} must be at least {minimum}")
         return value
-    return parse
+    return parse_int
 
 
 _positive, _count = _at_least(1), _at_least(0)
 
 
-def _tasks(spec: str) -> tuple[str, ...]:
-    if spec in TASK_SETS:
-        return TASK_SETS[spec]
-    return (canonical(satisfiable(spec)),)
+# --- options shared by several commands -------------------------------------------------------
+
+
+def _value_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", default="exact", choices=["exact", "learned"],
+                   help="value functions: exact (computed from the layout, the upper bound) or "
+                        "learned by train-values (default: exact)")
+    p.add_argument("--run", metavar="DIR", help="the train-values run of --policy learned")
+
+
+def _room_options(p: argparse.ArgumentParser, episodes: int | None = None) -> None:
+    p.add_argument("--distractors", type=_count, default=1, help="distractors in each room "
+                   "(default: 1)")
+    p.add_argument("--room-size", type=_positive, default=7,
+                   help="room width and height, walls included (default: 7)")
+    p.add_argument("--seed", type=_count, default=0, help="random seed (default: 0)")
+    if episodes is not None:
+        p.add_argument("--episodes", type=_positive, default=episodes,
+                       help=f"episodes per task (default: {episodes})")
+
+
+def _values_spec(args) -> str:
+    """``exact`` or the train-values run folder of --policy learned (each job loads its own)."""
+    if args.policy == "exact":
+        return "exact"
+    if not getattr(args, "run", None):
+        raise UsageError("--policy learned needs --run DIR")
+    return args.run
+
+
+def _executor_options(p: argparse.ArgumentParser) -> None:
+    from goalgebra.executor import EXECUTORS
+
+    p.add_argument("--executor", default="process", choices=EXECUTORS,
+                   help="where trials run: a local process pool, a Ray cluster (pip install "
+                        "'goalgebra[ray]'), or this process (default: process)")
+    p.add_argument("--workers", type=_positive, default=2,
+                   help="trials run at once, one core each (default: 2)")
+    p.add_argument("--address", metavar="ADDR",
+                   help="with --executor ray: an existing cluster (default: start a local one)")
 
 
 def _values(args):
-    """The value functions named by --policy (and --run), and the observation they read."""
+    """The value functions named by --policy (and --run), and the room settings they read."""
     if args.policy == "exact":
         from goalgebra.exact import ExactValues
 
         return ExactValues(), {}
     if not getattr(args, "run", None):
         raise UsageError("--policy learned needs --run DIR")
-    from goalgebra.dqn import LearnedValues, load_run
+    from goalgebra.dqn_run import load_run
+    from goalgebra.qnets import LearnedValues
 
-    config, learners, _, _ = load_run(args.run)
-    return LearnedValues(learners, config.device), {"obs_type": config.obs_type,
-                                                    "room_size": config.room_size}
+    run = load_run(args.run)
+    room = run.config.room()
+    if getattr(args, "room_size", room["room_size"]) != room["room_size"]:
+        raise UsageError(f"--room-size {args.room_size}: the values of {args.run} were learned "
+                         f"in rooms of size {room['room_size']}")
+    return LearnedValues(run.learners, run.config.device), {"obs_type": room["obs_type"]}
+
+
+def _translator_options(p: argparse.ArgumentParser, preset) -> None:
+    """The translator's options: those of the pointer designs and of the encoder-decoder,
+    each shown with the preset's value."""
+    from goalgebra.options import add_options
+    from goalgebra.pointer import PointerConfig
+    from goalgebra.seq2seq import Seq2SeqConfig
+    from goalgebra.translator import DESIGNS
+
+    shown = preset.translator
+    p.add_argument("--design", choices=list(DESIGNS), default=argparse.SUPPRESS,
+                   help="translator: mix or copy (the pointer translator, pointer.py) or "
+                        f"seq2seq (the paper's encoder-decoder) (default: {shown.design})")
+    add_options(p, PointerConfig, shown if isinstance(shown, PointerConfig) else None,
+                skip=("design",))
+    add_options(p, Seq2SeqConfig, shown if isinstance(shown, Seq2SeqConfig) else None,
+                only=("model", "well_formed"))
+
+
+def _translator_config(args, preset):
+    """The preset's translator config with the options given; an option of another design
+    is refused."""
+    from goalgebra.options import overrides
+    from goalgebra.pointer import PointerConfig
+    from goalgebra.seq2seq import Seq2SeqConfig
+    from goalgebra.translator import DESIGNS
+
+    design = getattr(args, "design", preset.translator.design)
+    cls = DESIGNS[design]
+    given = {**overrides(args, PointerConfig), **overrides(args, Seq2SeqConfig)}
+    wrong = sorted(set(given) - {f for f in cls.__dataclass_fields__})
+    if wrong:
+        other = "the pointer designs (copy, mix)" if cls is Seq2SeqConfig else "seq2seq"
+        raise UsageError(f"--{wrong[0].replace('_', '-')} is an option of {other}, not of "
+                         f"--design {design}")
+    base = preset.translator if isinstance(preset.translator, cls) else cls()
+    fields = {**{k: getattr(base, k) for k in cls.__dataclass_fields__}, **given,
+              "design": design}
+    return cls(**fields)
+
+
+def _preset(args):
+    from goalgebra.serial import PRESETS
+
+    return PRESETS[getattr(args, "preset", "best")]
+
+
+def _serial_config(args):
+    """The SerialConfig of --preset with every option given."""
+    import dataclasses
+
+    from goalgebra.finetune import FinetuneConfig
+    from goalgebra.options import overrides
+    from goalgebra.serial import SerialConfig
+
+    preset = _preset(args)
+    tune = dataclasses.replace(preset.finetune, **overrides(args, FinetuneConfig))
+    return dataclasses.replace(preset, translator=_translator_config(args, preset),
+                               finetune=tune, **overrides(args, SerialConfig))
+
+
+def _preset_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="best", choices=["best", "paper"],
+                   help="best: the pointer translator as measured best; paper: the paper's "
+                        "encoder-decoder and protocol (checks every 100 steps over 100 "
+                        "rollouts) (default: best)")
+
+
+def _quiet(args):
+    return (lambda _: None) if getattr(args, "quiet", False) else print
+
+
+# --- commands --------------------------------------------------------------------------------
 
 
 def cmd_parse(args) -> None:
@@ -85,6 +205,12 @@ def cmd_parse(args) -> None:
     print(f"goals ({len(goals)}): {', '.join(report['goals'])}")
 
 
+def _tasks(spec: str) -> tuple[str, ...]:
+    if spec in TASK_SETS:
+        return TASK_SETS[spec]
+    return (canonical(satisfiable(spec)),)
+
+
 def cmd_evaluate(args) -> None:
     from goalgebra.rollout import evaluate
     from goalgebra.values import ComposedPolicy
@@ -93,7 +219,7 @@ def cmd_evaluate(args) -> None:
     values, room = _values(args)
     report = evaluate(lambda task: ComposedPolicy(values, task), tasks, args.episodes,
                       seed=args.seed, num_envs=args.envs, num_distractors=args.distractors,
-                      **{"room_size": args.room_size, **room})
+                      room_size=args.room_size, **room)
     if args.json:
         print(json.dumps(report))
         return
@@ -102,36 +228,40 @@ def cmd_evaluate(args) -> None:
 
     table = Table(title=f"{args.policy} policy, {args.distractors} distractor(s), "
                         f"{args.episodes} episodes per task, seed {args.seed}")
-    table.add_column("task")
-    table.add_column("success", justify="right")
-    table.add_column("mean steps", justify="right")
+    for column, justify in (("task", "left"), ("success", "right"), ("mean steps", "right")):
+        table.add_column(column, justify=justify)
     for task, r in report["tasks"].items():
         table.add_row(task, f"{r['success']:.3f}", f"{r['mean_steps']:.2f}")
     table.add_row("[bold]mean[/bold]", f"[bold]{report['mean_success']:.3f}[/bold]", "")
     Console().print(table)
 
 
+def _load_translator(model: str):
+    from goalgebra.translator import load_translator
+
+    return load_translator(model)[0]
+
+
 def cmd_follow(args) -> None:
-    import imageio.v2 as imageio
-    import numpy as np
-
     from goalgebra.env import PickUpObjEnv
-
-    if args.model:
-        translator, _ = _translator(args.model)
-        text, prob = translator.translate(args.mission)
-        print(f"translated: {text} (probability {prob:.3f})")
-        expr = satisfiable(parse(text))
-    else:
-        expr = satisfiable(parse_mission(args.mission))
-    if args.gif and not os.path.isdir(os.path.dirname(os.path.abspath(args.gif))):
-        raise UsageError(f"cannot write {args.gif}: its folder does not exist")
     from goalgebra.values import ComposedPolicy
 
+    if args.gif and not os.path.isdir(os.path.dirname(os.path.abspath(args.gif))):
+        raise UsageError(f"cannot write {args.gif}: its folder does not exist")
+    if args.grammar_parser:
+        expr = satisfiable(parse_mission(args.mission))
+    else:
+        model = args.model or DEFAULT_TRANSLATOR
+        if not os.path.exists(model):
+            raise UsageError(f"no translator in {model}: make one with `goalgebra reproduce` "
+                             "or `goalgebra finetune`, or pass --model DIR or --grammar-parser")
+        text, prob = _load_translator(model).translate(args.mission)
+        print(f"translated: {text} (probability {prob:.3f})")
+        expr = satisfiable(parse(text))
     values, room = _values(args)
     policy = ComposedPolicy(values, expr)
-    env = PickUpObjEnv(task=expr, num_distractors=args.distractors,
-                       **{"room_size": args.room_size, **room})
+    env = PickUpObjEnv(task=expr, num_distractors=args.distractors, room_size=args.room_size,
+                       **room)
     obs, info = env.reset(seed=args.seed)
     print(f"mission:    {args.mission}")
     print(f"expression: {canonical(expr)}")
@@ -149,194 +279,104 @@ def cmd_follow(args) -> None:
     print(f"result:     {'success' if info['success'] else 'failure'} in {steps} steps "
           f"(picked up {picked})")
     if args.gif:
-        try:
-            imageio.mimsave(args.gif, [np.asarray(f) for f in frames], duration=0.3, loop=0)
-        except OSError as error:
-            raise UsageError(f"cannot write {args.gif}: {error.strerror or error}") from None
+        _save_gif(args.gif, frames)
         print(f"gif:        {args.gif}")
 
 
-def cmd_train_values(args) -> None:
-    from goalgebra.dqn import make_config, train
+def _save_gif(path: str, frames: list) -> None:
+    """The episode as an animated GIF, written whole (a temporary file renamed into place)."""
+    import tempfile
 
-    overrides = {"num_distractors": args.distractors, "seed": args.seed, "device": args.device}
-    if args.max_steps is not None:
-        overrides["max_steps"] = args.max_steps
-    for item in args.set or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise UsageError(f"--set takes KEY=VALUE, not {item!r}")
-        overrides[key] = _setting(key, value)
-    if args.device == "cuda":
+    import imageio.v2 as imageio
+    import numpy as np
+
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".partial-", suffix=".gif", dir=folder)
+        os.close(fd)
+        imageio.mimsave(tmp, [np.asarray(f) for f in frames], duration=0.3, loop=0)
+        os.replace(tmp, path)
+    except OSError as error:
+        if "tmp" in locals() and os.path.exists(tmp):
+            os.unlink(tmp)
+        raise UsageError(f"cannot write {path}: {error.strerror or error}") from None
+
+
+def cmd_train_values(args) -> None:
+    from goalgebra.dqn import DQNConfig, make_config
+    from goalgebra.dqn_run import train
+    from goalgebra.options import overrides
+
+    config = make_config(getattr(args, "preset", "default"), **overrides(args, DQNConfig))
+    if config.device == "cuda":
         import torch
 
         if not torch.cuda.is_available():
             raise UsageError("--device cuda: no CUDA device is available here")
-    config = make_config(args.preset, **overrides)
-    train(config, args.run, resume=args.resume, progress=not args.quiet,
-          log=(lambda _: None) if args.quiet else print)
+    train(config, args.run, resume=args.resume, progress=not args.quiet, log=_quiet(args))
     print(f"run saved in {args.run}")
 
 
-def _setting(key: str, value: str):
-    import dataclasses
-
-    from goalgebra.dqn import DQNConfig
-
-    kinds = {f.name: f.type for f in dataclasses.fields(DQNConfig)}
-    if key not in kinds:
-        raise UsageError(f"unknown setting {key!r}")
-    kind = kinds[key]
-    try:
-        if kind in ("int", int):
-            return int(value)
-        if kind in ("float", float):
-            return float(value)
-        if kind in ("bool", bool):
-            if value.lower() not in ("true", "false", "1", "0"):
-                raise ValueError
-            return value.lower() in ("true", "1")
-        if kind.startswith("list"):
-            return value.split(",")
-    except ValueError:
-        raise UsageError(f"setting {key!r} cannot be {value!r}") from None
-    return value
-
-
 def cmd_table(args) -> None:
-    import csv
-    import statistics
+    if args.which == "serial":
+        from goalgebra.report import headline_table
 
-    from goalgebra.algebra import PRIMITIVES
-    from goalgebra.dqn import LearnedValues, load_run
-    from goalgebra.paper import APPENDIX_A
-    from goalgebra.rollout import evaluate
-    from goalgebra.values import ComposedPolicy
+        print(headline_table(args.runs, csv_path=args.csv))
+        return
+    from goalgebra.report import primitives_table
 
-    per_task: dict[str, list[float]] = {p: [] for p in PRIMITIVES}
-    for run in args.runs:
-        config, learners, _, _ = load_run(run)
-        values = LearnedValues(learners, config.device)
-        report = evaluate(lambda task, v=values: ComposedPolicy(v, task), PRIMITIVES,
-                          args.episodes, seed=args.seed, **config.room())
-        for task, result in report["tasks"].items():
-            per_task[task].append(result["success"])
-    rows = []
-    for task, values_ in per_task.items():
-        std = statistics.stdev(values_) if len(values_) > 1 else 0.0
-        rows.append((task, statistics.mean(values_), std, *APPENDIX_A[task]))
-    print(f"| task primitive | success ({len(args.runs)} runs, {args.episodes} episodes) "
-          "| paper (10 runs) |")
-    print("|---|---:|---:|")
-    for task, mean, std, paper_mean, paper_std in rows:
-        print(f"| {task} | {mean:.3f} ± {std:.3f} | {paper_mean:.3f} ± {paper_std:.3f} |")
-    if args.csv:
-        with open(args.csv, "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(["task", "success_mean", "success_std", "runs", "episodes",
-                             "paper_mean", "paper_std"])
-            for task, mean, std, paper_mean, paper_std in rows:
-                writer.writerow([task, f"{mean:.4f}", f"{std:.4f}", len(args.runs),
-                                 args.episodes, paper_mean, paper_std])
-
-
-def _translator(model: str):
-    from goalgebra.finetune import load_translator
-    from goalgebra.translator import Translator, load_seq2seq
-
-    if model == "minilm":
-        return Translator(*load_seq2seq("minilm"), well_formed=True), {"model": "minilm"}
-    return load_translator(model)
+    print(primitives_table(args.runs, args.episodes, args.seed, csv_path=args.csv))
 
 
 def cmd_finetune(args) -> None:
     import torch
 
-    from goalgebra.finetune import (
-        FinetuneConfig,
-        finetune,
-        load_translator,
-        make_optimizer,
-        save_translator,
-        truth_of,
-    )
-    from goalgebra.translator import Translator, load_seq2seq
+    from goalgebra.finetune import finetune, make_optimizer
+    from goalgebra.translator import build_translator, load_translator, save_translator
 
+    config = _serial_config(args)
     truth = truth_of(args.mission)
-    if os.path.exists(os.path.join(args.out, "translator.json")) and args.out != args.from_:
-        raise UsageError(f"{args.out} already holds a translator; choose another --out")
-    config = FinetuneConfig(feedback=args.feedback, update=args.update, seed=args.seed,
-                            max_steps=args.max_steps, check_every=args.check_every,
-                            solved_by=args.solved_by, num_distractors=args.distractors,
-                            frozen=args.frozen)
-    torch.manual_seed(args.seed)
-    if args.design != "seq2seq" and (args.update == "paper" or args.model != "minilm"):
-        raise UsageError(f"--design {args.design} is the pointer translator: it takes neither "
-                         "--update paper nor --model")
-    if args.from_:
-        translator, source = load_translator(args.from_)
-    elif args.design == "seq2seq":
-        model, tokenizer = load_seq2seq(args.model, args.init)
-        translator = Translator(model, tokenizer, args.grammar,
-                                well_formed=args.update == "default")
-        source = {"model": args.model, "init": args.init, "history": []}
-    else:
-        from goalgebra.experiments import make_translator
+    from goalgebra import storage
 
-        translator = make_translator(args.design, args.init, args.grammar)
-        source = {"init": args.init, "history": []}
+    if storage.has_version(args.out) and args.out != args.from_:
+        raise UsageError(f"{args.out} already holds a translator; choose another --out (or "
+                         "--from it to train it further)")
+    torch.manual_seed(config.finetune.seed)
+    if config.finetune.update == "paper" and config.translator.design != "seq2seq":
+        raise UsageError("--update paper is the encoder-decoder's loss: use --design seq2seq")
+    history: list[dict] = []
+    if args.from_:
+        translator, meta = load_translator(args.from_)
+        history = meta.get("history", [])
+    else:
+        translator = build_translator(config.translator)
     values, _ = _values(args)
-    result = finetune(translator, make_optimizer(translator, config), args.mission, truth,
-                      values, config, log=(lambda _: None) if args.quiet else print)
+    result = finetune(translator, make_optimizer(translator, config.finetune), args.mission,
+                      truth, values, config.finetune, log=_quiet(args))
     state = "solved" if result["solved"] else "not solved"
     print(f"{state} in {result['steps']} steps ({result['samples']} samples): "
           f"'{result['checks'][-1]['greedy']}' for '{args.mission}'")
-    source.setdefault("history", []).append({"mission": args.mission, "truth": truth,
-                                             **{k: result[k] for k in ("solved", "steps",
-                                                                       "samples")}})
-    save_translator(translator, args.out, source)
+    history.append({"mission": args.mission, "truth": truth,
+                    **{k: result[k] for k in ("solved", "steps", "samples")}})
+    save_translator(translator, args.out, history)
     print(f"translator saved in {args.out}")
 
 
 def cmd_serial(args) -> None:
-    import torch
+    from goalgebra.serial import run_serial, summarize
 
-    from goalgebra.experiments import SerialConfig, load_trials, run_serial, summarize
-    from goalgebra.finetune import FinetuneConfig
-
-    if args.design == "seq2seq" and (args.distinct or args.end_prior is not None
-                                     or args.query_gain != 1.0 or args.coverage):
-        raise UsageError("--distinct, --end-prior, --coverage and --query-gain are options of "
-                         "the pointer designs (copy, mix), not of seq2seq")
-    torch.set_num_threads(args.threads)
-    tune = FinetuneConfig(feedback=args.feedback, solved_by=args.solved_by,
-                          check_episodes=0 if args.solved_by == "equivalence" else 100,
-                          check_every=args.check_every, max_steps=args.max_steps,
-                          on_equal=args.on_equal, lr=args.lr, entropy_bonus=args.entropy_bonus,
-                          num_distractors=args.distractors, frozen=args.frozen)
-    config = SerialConfig(design=args.design, init=args.init, trials=args.trials,
-                          tasks=args.tasks, grammar=args.grammar,
-                          extended_tasks=args.extended_tasks, rehearsal=args.rehearsal,
-                          seed=args.seed,
-                          repeat_prior=args.repeat_prior, query_gain=args.query_gain,
-                          distinct=args.distinct, end_prior=args.end_prior,
-                          coverage=args.coverage, finetune=tune)
-    old = os.path.join(args.out, "config.json")
-    if os.path.exists(old) and load_trials(args.out):
-        with open(old) as f:
-            if json.load(f) != json.loads(json.dumps(asdict(config))):
-                raise UsageError(f"{args.out} holds trials of another configuration; "
-                                 "choose another --out")
-    values, _ = _values(args)
-    records = run_serial(config, args.out, values, log=(lambda _: None) if args.quiet else print,
-                         save_models=args.save_models)
+    config = _serial_config(args)
+    records = run_serial(config, args.out, _values_spec(args), log=_quiet(args),
+                         save_models=args.save_models, executor=args.executor,
+                         workers=args.workers if args.executor != "inline" else 1)
     summary = summarize(records)
-    with open(os.path.join(args.out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=2)
-    print(json.dumps({k: summary[k] for k in ("trials", "mean_steps_per_task", "task2_reduction",
-                                              "last_reduction", "solved_at_zero_after_third",
-                                              "zero_shot_final", "unsolved")}))
-    print(f"trials, summary and config in {args.out}")
+    from goalgebra import storage
+
+    storage.write_json(os.path.join(args.out, "summary.json"), summary)
+    keys = ("trials", "mean_steps_per_task", "task2_reduction", "last_reduction",
+            "solved_at_zero_after_third", "zero_shot_final", "unsolved")
+    print(json.dumps({k: summary[k] for k in keys}))
+    print(f"trials, results.csv, summary and config in {args.out}")
 
 
 def cmd_plot(args) -> None:
@@ -347,153 +387,134 @@ def cmd_plot(args) -> None:
 
 
 def cmd_translate(args) -> None:
-    translator, _ = _translator(args.model)
-    text, prob = translator.translate(args.mission)
+    text, prob = _load_translator(args.model).translate(args.mission)
     print(f"{text}\t{prob:.4f}")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="goalgebra", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+# --- the parser ------------------------------------------------------------------------------
 
-    p = sub.add_parser("serial", help="the 18 tasks learned in series: steps and zero-shot")
-    p.add_argument("--design", default="copy", choices=DESIGNS)
-    p.add_argument("--init", default="pretrained", choices=["pretrained", "random"])
-    p.add_argument("--feedback", default="logic", choices=["logic", "env"])
-    p.add_argument("--policy", default="exact", choices=["exact", "learned"])
-    p.add_argument("--run", metavar="DIR", help="the value functions of --policy learned")
-    p.add_argument("--trials", type=_positive, default=5)
-    p.add_argument("--tasks", type=_count, default=18, help="conjunctions in the series")
-    p.add_argument("--grammar", default="conjunctive", choices=["conjunctive", "extended"],
-                   help="extended: then learn --extended-tasks of the extended missions and "
-                        "read the others zero-shot")
-    p.add_argument("--extended-tasks", type=_count, default=5)
-    p.add_argument("--rehearsal", action="store_true",
-                   help="each step also trains on one earlier task of the series")
-    p.add_argument("--seed", type=_count, default=0)
-    p.add_argument("--max-steps", type=_positive, default=200, help="per task")
-    p.add_argument("--check-every", type=_positive, default=1)
-    p.add_argument("--solved-by", default="equivalence", choices=["rollouts", "equivalence"])
-    p.add_argument("--on-equal", default="entropy", choices=["skip", "entropy"])
-    p.add_argument("--lr", type=float, default=3e-3)
-    p.add_argument("--entropy-bonus", type=float, default=0.05)
-    p.add_argument("--repeat-prior", type=float, default=10.0)
-    p.add_argument("--frozen", default=None, choices=FROZEN,
-                   help="parameters kept as initialised (default: the design's; encoder)")
-    p.add_argument("--query-gain", type=float, default=1.0,
-                   help="pointer designs: initial scale of the attention query's weights")
-    p.add_argument("--distinct", action="store_true",
-                   help="pointer designs: decoding forbids a repeated operand (x and x)")
-    p.add_argument("--end-prior", type=float, default=None, metavar="LOGIT",
-                   help="pointer designs: start the operator head at zero with END this many "
-                        "logits ahead (default: random head)")
-    p.add_argument("--coverage", type=float, default=0.0, metavar="C",
-                   help="pointer designs: lower the attention on words already read out as "
-                        "operands by C times their match (default 0: off)")
-    p.add_argument("--distractors", type=_count, default=1)
-    p.add_argument("--threads", type=_positive, default=1)
-    p.add_argument("--out", required=True, metavar="DIR")
+
+def _serial_parser(sub) -> None:
+    from goalgebra.finetune import FinetuneConfig
+    from goalgebra.options import add_options
+    from goalgebra.serial import PRESETS, SerialConfig
+
+    p = sub.add_parser("serial", help="the 18 tasks learned in series: steps and zero-shot",
+                       description="The paper's transfer experiment: a fresh translator per "
+                                   "trial learns the 18 missions in a shuffled order.")
+    _preset_option(p)
+    _translator_options(p, PRESETS["best"])
+    add_options(p, FinetuneConfig, PRESETS["best"].finetune, skip=("seed",))
+    add_options(p, SerialConfig, PRESETS["best"])
+    _value_options(p)
+    _executor_options(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the trials")
     p.add_argument("--save-models", action="store_true",
                    help="keep each trial's final translator in OUT/trial-K")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(command_fn=cmd_serial)
 
-    p = sub.add_parser("plot", help="figures of serial runs: zero-shot and steps per task")
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR")
-    p.add_argument("--out", default="serial.png", metavar="FILE")
-    p.set_defaults(command_fn=cmd_plot)
 
-    p = sub.add_parser("parse", help="canonical form, goal set and mission of an expression")
-    p.add_argument("expression")
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(command_fn=cmd_parse)
+def _finetune_parser(sub) -> None:
+    from goalgebra.finetune import FinetuneConfig
+    from goalgebra.options import add_options
+    from goalgebra.serial import PRESETS
+
+    p = sub.add_parser("finetune", help="fine-tune a translator on a mission with RL")
+    p.add_argument("--mission", required=True, help="a mission in BabyAI's words")
+    _preset_option(p)
+    _translator_options(p, PRESETS["best"])
+    add_options(p, FinetuneConfig, PRESETS["best"].finetune)
+    _value_options(p)
+    p.add_argument("--from", dest="from_", metavar="MODEL_DIR",
+                   help="continue from an earlier fine-tuned translator (tasks in series)")
+    p.add_argument("--out", default=DEFAULT_TRANSLATOR, metavar="DIR",
+                   help=f"folder for the translator (default: {DEFAULT_TRANSLATOR}, which "
+                        "follow uses)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(command_fn=cmd_finetune)
+
+
+def _values_parsers(sub) -> None:
+    from goalgebra.dqn import DQNConfig
+    from goalgebra.options import add_options
+
+    p = sub.add_parser("train-values", help="learn the 11 value functions with deep Q-learning")
+    p.add_argument("--run", metavar="DIR", required=True, help="folder for checkpoints, metrics")
+    add_options(p, DQNConfig)
+    p.add_argument("--resume", action="store_true", help="continue DIR from its last checkpoint")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(command_fn=cmd_train_values)
 
     p = sub.add_parser("evaluate", help="success of composed policies over a set of tasks")
-    p.add_argument("--policy", default="exact", choices=["exact", "learned"])
-    p.add_argument("--run", metavar="DIR", help="the run of --policy learned")
+    _value_options(p)
     p.add_argument("--tasks", default="conjunctions",
                    help=f"{', '.join(TASK_SETS)}, or one expression (default: conjunctions)")
-    p.add_argument("--distractors", type=_count, default=1)
-    p.add_argument("--episodes", type=_positive, default=200)
-    p.add_argument("--seed", type=_count, default=0)
-    p.add_argument("--room-size", type=_positive, default=7)
+    _room_options(p, episodes=200)
     p.add_argument("--envs", type=_positive, default=32, help="rooms stepped together")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(command_fn=cmd_evaluate)
 
-    p = sub.add_parser("follow", help="act on a mission with the composed policy")
-    p.add_argument("mission")
-    p.add_argument("--policy", default="exact", choices=["exact", "learned"])
-    p.add_argument("--run", metavar="DIR", help="the run of --policy learned")
-    p.add_argument("--distractors", type=_count, default=1)
-    p.add_argument("--room-size", type=_positive, default=7)
-    p.add_argument("--seed", type=_count, default=0)
-    p.add_argument("--gif", metavar="FILE", help="save the episode as an animated GIF")
-    p.add_argument("--model", metavar="DIR", help="a fine-tuned translator (default: read the "
-                   "mission with the mission grammar)")
-    p.set_defaults(command_fn=cmd_follow)
-
-    p = sub.add_parser("finetune", help="fine-tune the translator on a mission with RL")
-    p.add_argument("--mission", required=True)
-    p.add_argument("--feedback", default="logic", choices=["logic", "env"])
-    p.add_argument("--update", default="default", choices=["default", "paper"])
-    p.add_argument("--init", default="pretrained", choices=["pretrained", "random"])
-    p.add_argument("--design", default="seq2seq", choices=DESIGNS,
-                   help="the encoder-decoder, or the pointer translator's read (pointer.py)")
-    p.add_argument("--model", default="minilm", help="minilm, or a Hugging Face name or folder")
-    p.add_argument("--grammar", default="conjunctive", choices=["conjunctive", "extended"])
-    p.add_argument("--policy", default="exact", choices=["exact", "learned"])
-    p.add_argument("--run", metavar="DIR", help="the value functions of --policy learned")
-    p.add_argument("--from", dest="from_", metavar="MODEL_DIR",
-                   help="continue from an earlier fine-tuned translator (tasks in series)")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--seed", type=_count, default=0)
-    p.add_argument("--max-steps", type=_positive, default=1000)
-    p.add_argument("--check-every", type=_positive, default=10,
-                   help="steps between solved checks (the paper: 100)")
-    p.add_argument("--solved-by", default="rollouts", choices=["rollouts", "equivalence"])
-    p.add_argument("--distractors", type=_count, default=1)
-    p.add_argument("--frozen", default=None, choices=FROZEN,
-                   help="parameters kept as initialised (default: encoder; with "
-                        "--update paper: none)")
-    p.add_argument("--quiet", action="store_true")
-    p.set_defaults(command_fn=cmd_finetune)
-
-    p = sub.add_parser("translate", help="the greedy expression of a mission and its probability")
-    p.add_argument("mission")
-    p.add_argument("--model", required=True, metavar="DIR", help="a fine-tuned translator, or "
-                   "minilm for the untrained one")
-    p.set_defaults(command_fn=cmd_translate)
-
-    p = sub.add_parser("train-values", help="learn the 11 value functions with deep Q-learning")
-    p.add_argument("--run", metavar="DIR", required=True, help="folder for checkpoints, metrics")
-    p.add_argument("--preset", default="default", choices=["default", "paper"])
-    p.add_argument("--distractors", type=_count, default=1)
-    p.add_argument("--seed", type=_count, default=0)
-    p.add_argument("--max-steps", type=_positive, help="env steps, all value functions together")
-    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    p.add_argument("--resume", action="store_true", help="continue DIR from its last checkpoint")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a setting of the preset (see goalgebra.dqn.DQNConfig)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(command_fn=cmd_train_values)
-
     p = sub.add_parser("table", help="the paper's tables from runs")
-    p.add_argument("which", choices=["primitives"])
-    p.add_argument("--runs", nargs="+", required=True, metavar="DIR")
-    p.add_argument("--episodes", type=_positive, default=100)
-    p.add_argument("--seed", type=_count, default=0)
+    p.add_argument("which", choices=["primitives", "serial"],
+                   help="primitives: Appendix A from train-values runs; serial: the headline "
+                        "transfer table from serial run folders")
+    p.add_argument("--runs", nargs="+", required=True, metavar="DIR", help="run folders")
+    p.add_argument("--episodes", type=_positive, default=100,
+                   help="primitives: episodes per task (default: 100)")
+    p.add_argument("--seed", type=_count, default=0, help="random seed (default: 0)")
     p.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
     p.set_defaults(command_fn=cmd_table)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="goalgebra", description=__doc__,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("parse", help="canonical form, goal set and mission of an expression")
+    p.add_argument("expression", help="e.g. 'pickup_ball and not pickup_red'")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(command_fn=cmd_parse)
+
+    p = sub.add_parser("follow", help="read a mission and act on it with the composed policy")
+    p.add_argument("mission", help="e.g. 'pick up the red ball'")
+    p.add_argument("--model", metavar="DIR", help="a fine-tuned translator (default: "
+                   f"{DEFAULT_TRANSLATOR})")
+    p.add_argument("--grammar-parser", action="store_true",
+                   help="read the mission with the mission grammar instead of a translator")
+    _value_options(p)
+    _room_options(p)
+    p.add_argument("--gif", metavar="FILE", help="save the episode as an animated GIF")
+    p.set_defaults(command_fn=cmd_follow)
+
+    p = sub.add_parser("translate", help="the greedy expression of a mission and its probability")
+    p.add_argument("mission", help="e.g. 'pick up the red ball'")
+    p.add_argument("--model", default=DEFAULT_TRANSLATOR, metavar="DIR",
+                   help=f"a fine-tuned translator (default: {DEFAULT_TRANSLATOR})")
+    p.set_defaults(command_fn=cmd_translate)
+
+    _finetune_parser(sub)
+    _serial_parser(sub)
+    p = sub.add_parser("plot", help="figures of serial runs: zero-shot and steps per task")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="serial run folders")
+    p.add_argument("--out", default="serial.png", metavar="FILE",
+                   help="the figure, PNG or PDF (default: serial.png)")
+    p.set_defaults(command_fn=cmd_plot)
+    _values_parsers(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    from goalgebra.decoding import TranslatorError
+
     try:
         args = build_parser().parse_args(argv)
         args.command_fn(args)
-    except (UsageError, AlgebraError, ValueError, CheckpointError, OSError) as error:
-        print(f"goalgebra: error: {error}", file=sys.stderr)
+    except (UsageError, AlgebraError, TranslatorError, ValueError, CheckpointError,
+            OSError) as error:
+        message = str(error).splitlines()[0] if str(error).strip() else type(error).__name__
+        print(f"goalgebra: error: {message[:300]}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("goalgebra: interrupted", file=sys.stderr)

@@ -20,14 +20,14 @@ from functools import lru_cache
 
 import numpy as np
 import torch
-from minigrid.core.constants import OBJECT_TO_IDX
+from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
 
 from goalgebra.algebra import NUM_GOALS, PRIMITIVE_MASKS, VALUE_FUNCTIONS
 from goalgebra.env import AGENT_CODE, GOAL_OF_CELL, NO_GOAL, PAPER_REWARDS, Rewards
 
 NUM_ACTIONS = 7
 LEFT, RIGHT, FORWARD, PICKUP = 0, 1, 2, 3
-_DIRS = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)])  # minigrid's DIR_TO_VEC
+_DIRS = np.stack(DIR_TO_VEC)  # minigrid's direction vectors: right, down, left, up
 
 
 @lru_cache(maxsize=16)

@@ -19,55 +19,63 @@ it first, so it passes ~half the time; ``solved_by="equivalence"`` asks for the 
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from goalgebra.algebra import AlgebraError, Expr, canonical, equivalent, parse
+from goalgebra.algebra import AlgebraError, Expr, equivalent, parse
+from goalgebra.decoding import FROZEN, AlgebraDecoder
 from goalgebra.feedback import env_reward, logic_reward
-from goalgebra.pointer import READS, PointerTranslator
+from goalgebra.options import setting, validate
 from goalgebra.rollout import RoomBatch
-from goalgebra.translator import FROZEN, AlgebraDecoder, Translator, TranslatorError, load_seq2seq
 from goalgebra.values import ComposedPolicy, ValueFunctions
 
 
-@dataclass
+@dataclass(frozen=True)
 class FinetuneConfig:
-    feedback: str = "logic"  # logic | env
-    update: str = "default"  # default | paper
-    samples: int = 8  # expressions per training step (the paper: 1)
-    lr: float = 1e-4
-    entropy_bonus: float = 0.01
-    temperature: float = 1.0
-    max_steps: int = 1_000
-    check_every: int = 10
-    check_episodes: int = 100
-    solved_successes: int = 95
-    rollouts: int = 50  # per env reward
-    solved_by: str = "rollouts"  # rollouts (the paper's check) | equivalence (stricter)
-    num_distractors: int = 1
-    on_equal: str = "skip"  # all rewards equal: skip | entropy (failed alike: entropy step)
-    frozen: str | None = None  # none | embeddings | encoder | lower; None: see make_optimizer
-    seed: int = 0
+    """How a translator learns a mission. The defaults are the best setting measured with the
+    pointer translator (``serial``'s ``best`` preset); ``paper`` holds the paper's."""
+
+    feedback: str = setting("logic", "reward: logic (equivalence with the truth) or env "
+                                     "(rollouts of the composed policy)", choices=("logic", "env"))
+    update: str = setting("default", "default: REINFORCE with a batch baseline; paper: the "
+                                     "paper's reward-weighted cross-entropy, one sample a step",
+                          choices=("default", "paper"))
+    samples: int = setting(8, "expressions sampled per training step", minimum=1)
+    lr: float = setting(3e-3, "AdamW learning rate", above=0)
+    entropy_bonus: float = setting(0.05, "weight of the entropy bonus", minimum=0)
+    temperature: float = setting(1.0, "sampling temperature", above=0)
+    max_steps: int = setting(200, "training steps per task at most", minimum=1)
+    check_every: int = setting(5, "steps between solved checks (the paper: 100)", minimum=1)
+    solved_by: str = setting("equivalence", "solved when the greedy expression has the true "
+                                            "goal set, or when it passes the rollouts",
+                             choices=("equivalence", "rollouts"))
+    check_episodes: int = setting(0, "rollouts of a solved check (0 with equivalence: the goal "
+                                     "set alone decides)", minimum=0)
+    solved_successes: int = setting(95, "successes per 100 rollouts a solved check needs",
+                                    minimum=0)
+    rollouts: int = setting(50, "rollouts per env reward", minimum=1)
+    num_distractors: int = setting(1, "distractors in each room", minimum=0, flag="distractors")
+    on_equal: str = setting("entropy", "all rewards of a step equal: skip it, or (all failed) "
+                                       "an entropy step", choices=("skip", "entropy"))
+    frozen: str = setting("default", "parameters kept as initialised (default: the design's "
+                                     "choice, the encoder; for the paper's update none)",
+                          choices=("default",) + FROZEN)
+    seed: int = setting(0, "random seed", minimum=0)
 
     def __post_init__(self):
-        if self.on_equal not in ("skip", "entropy"):
-            raise ValueError(f"on_equal must be skip or entropy, not {self.on_equal!r}")
-        if self.frozen not in (None,) + FROZEN:
-            raise ValueError(f"frozen must be one of {', '.join(FROZEN)}, not {self.frozen!r}")
-        if self.feedback not in ("logic", "env"):
-            raise ValueError(f"feedback must be logic or env, not {self.feedback!r}")
-        if self.update not in ("default", "paper"):
-            raise ValueError(f"update must be default or paper, not {self.update!r}")
-        if self.update == "paper":
-            self.samples = 1
+        validate(self)
+        if self.solved_by == "rollouts" and self.check_episodes == 0:
+            raise ValueError("solved checks by rollouts need check_episodes of at least 1")
+
+    @property
+    def samples_per_step(self) -> int:
+        return 1 if self.update == "paper" else self.samples
 
 
-def solved(translator: Translator, mission: str, truth: str | Expr, values: ValueFunctions,
+def solved(translator: AlgebraDecoder, mission: str, truth: str | Expr, values: ValueFunctions,
            rooms: RoomBatch, config: FinetuneConfig, seed: int) -> tuple[bool, str, int]:
     """(solved, greedy expression, successes in ``check_episodes`` rollouts)."""
     text, _ = translator.translate(mission)
@@ -85,14 +93,14 @@ def solved(translator: Translator, mission: str, truth: str | Expr, values: Valu
     return wins >= needed, text, wins
 
 
-def train_step(translator: Translator, optimizer: torch.optim.Optimizer, mission: str,
+def train_step(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, mission: str,
                truth: str | Expr, values: ValueFunctions, config: FinetuneConfig,
                rng: np.random.Generator, gen: torch.Generator, reward_rooms: RoomBatch) -> bool:
     """Sample, reward, update; returns whether an update was made."""
     if config.update == "paper":
         seqs = translator.sample(mission, 1, config.temperature, generator=gen)
     else:  # the passes that draw the samples also give their log-probabilities
-        seqs, logp, entropy = translator.sample_scored(mission, config.samples,
+        seqs, logp, entropy = translator.sample_scored(mission, config.samples_per_step,
                                                        config.temperature, generator=gen)
     rewards = step_rewards([translator.to_text(q) for q in seqs], truth, values, config,
                            reward_rooms, seed=int(rng.integers(2**31)))
@@ -132,15 +140,16 @@ def finetune(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, missi
              truth: str | Expr, values: ValueFunctions, config: FinetuneConfig,
              log: Callable[[str], None] = print,
              rehearse: list[tuple[str, str]] | None = None) -> dict:
-    """Train until solved or ``max_steps``; returns the steps taken and the checks made.
-    ``rehearse``: earlier (mission, truth) pairs; each step then also trains on one of them,
-    drawn at random (its samples are counted in ``samples``)."""
+    """Train until solved or ``max_steps``. Returns whether it was solved, the training steps
+    and gradient updates taken, the expressions sampled, the environment steps the rewards and
+    checks consumed, and the checks made. ``rehearse``: earlier (mission, truth) pairs; each
+    step then also trains on one of them, drawn at random (counted in samples and updates)."""
     rng = np.random.default_rng(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     distractors = config.num_distractors
     rooms = RoomBatch(max(1, min(32, config.check_episodes)), num_distractors=distractors)
     reward_rooms = RoomBatch(min(50, config.rollouts), num_distractors=distractors)
-    checks, per_step = [], 2 if rehearse else 1
+    checks, updates, ok, step = [], 0, False, 0
     for step in range(config.max_steps + 1):
         if step % config.check_every == 0:
             ok, text, wins = solved(translator, mission, truth, values, rooms, config,
@@ -148,114 +157,29 @@ def finetune(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, missi
             checks.append({"step": step, "greedy": text, "successes": wins})
             log(f"step {step}: greedy '{text}' succeeds in {wins}/{config.check_episodes}")
             if ok:
-                return {"solved": True, "steps": step,
-                        "samples": step * config.samples * per_step, "checks": checks}
+                break
         if step == config.max_steps:
             break
-        train_step(translator, optimizer, mission, truth, values, config, rng, gen,
-                   reward_rooms)
+        updates += train_step(translator, optimizer, mission, truth, values, config, rng, gen,
+                              reward_rooms)
         if rehearse:
             old_mission, old_truth = rehearse[int(rng.integers(len(rehearse)))]
-            train_step(translator, optimizer, old_mission, old_truth, values, config, rng, gen,
-                       reward_rooms)
-    return {"solved": False, "steps": config.max_steps,
-            "samples": config.max_steps * config.samples * per_step, "checks": checks}
+            updates += train_step(translator, optimizer, old_mission, old_truth, values, config,
+                                  rng, gen, reward_rooms)
+    per_step = config.samples_per_step * (2 if rehearse else 1)
+    return {"solved": ok, "steps": step, "updates": updates, "samples": step * per_step,
+            "env_steps": rooms.env_steps + reward_rooms.env_steps, "checks": checks}
 
 
 def make_optimizer(translator: AlgebraDecoder, config: FinetuneConfig) -> torch.optim.Optimizer:
-    """AdamW over what ``config.frozen`` leaves trainable (None: the translator's default,
+    """AdamW over what ``config.frozen`` leaves trainable ("default": the translator's own,
     everything for the paper's update). Freezing the seq2seq model's word embeddings, a third
     of its parameters, cut a step's time by a third (their dense gradient and update); the
     encoder's too (the default), by a further ~15%."""
-    frozen = config.frozen or ("none" if config.update == "paper" else translator.default_frozen)
+    frozen = config.frozen if config.frozen != "default" else \
+        "none" if config.update == "paper" else translator.default_frozen
     params = translator.trainable(frozen)
     try:  # the fused kernel is ~6x faster than the per-tensor loop on 37M parameters
         return torch.optim.AdamW(params, lr=config.lr, fused=True)
     except (RuntimeError, ValueError):
         return torch.optim.AdamW(params, lr=config.lr)
-
-
-# --- saving and loading a fine-tuned translator -------------------------------------------
-
-def save_translator(translator: AlgebraDecoder, out: str, source: dict) -> None:
-    """Weights (safetensors), the model's and tokenizer's configs and ``translator.json``
-    (how to decode, the design, what it was trained on) in ``out``."""
-    from safetensors.torch import save_model
-
-    os.makedirs(out, exist_ok=True)
-    save_model(translator.model, os.path.join(out, "model.safetensors"))
-    meta = {"grammar": translator.grammar, "max_tokens": translator.max_tokens,
-            "well_formed": translator.well_formed, "distinct": translator.distinct}
-    if isinstance(translator, PointerTranslator):
-        translator.model.encoder.config.save_pretrained(out)
-        meta["design"] = translator.model.read
-        meta["coverage"] = translator.model.coverage
-    else:
-        translator.model.config.save_pretrained(out)
-        meta["design"] = "seq2seq"
-    translator.tokenizer.save_pretrained(out)
-    with open(os.path.join(out, "translator.json"), "w") as f:
-        json.dump({**meta, **source}, f, indent=2)
-
-
-def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
-    """A translator saved by ``save_translator``; TranslatorError if the folder is broken."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_model
-
-    meta_path = os.path.join(folder, "translator.json")
-    try:
-        with open(meta_path) as f:
-            meta = json.load(f)
-    except FileNotFoundError:
-        raise TranslatorError(f"{folder} is not a saved translator (no translator.json)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise TranslatorError(f"{meta_path} is corrupt: {error}") from None
-    if not isinstance(meta, dict) or not {"grammar", "max_tokens"} <= meta.keys():
-        raise TranslatorError(f"{meta_path} is corrupt: no grammar or max_tokens")
-    design = meta.get("design", "seq2seq")
-    if design in READS:  # a pointer translator: encoder architecture and tokenizer from here
-        from transformers import AutoTokenizer, BertConfig, BertModel
-
-        try:
-            encoder = BertModel(BertConfig.from_pretrained(folder), add_pooling_layer=False)
-            tokenizer = AutoTokenizer.from_pretrained(folder)
-        except (OSError, ValueError) as error:
-            raise TranslatorError(f"cannot rebuild the encoder in {folder}: {error}") from None
-        try:
-            translator = PointerTranslator(encoder, tokenizer, meta["grammar"],
-                                           meta["max_tokens"], meta.get("well_formed", True),
-                                           read=design, distinct=meta.get("distinct", False),
-                                           coverage=meta.get("coverage", 0.0))
-        except (TypeError, ValueError) as error:  # e.g. a coverage that is not a number
-            raise TranslatorError(f"{meta_path} is corrupt: {error}") from None
-    elif design == "seq2seq":  # minilm: the architecture from the package, weights from here
-        model_and_tokenizer = (load_seq2seq("minilm", init="random")
-                               if meta.get("model") == "minilm" else _from_folder(folder))
-        translator = Translator(*model_and_tokenizer, meta["grammar"], meta["max_tokens"],
-                                meta.get("well_formed", False), meta.get("distinct", False))
-    else:
-        raise TranslatorError(f"{meta_path}: unknown design {design!r}")
-    try:
-        load_model(translator.model, os.path.join(folder, "model.safetensors"), strict=True)
-    except (SafetensorError, RuntimeError, OSError) as error:
-        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise TranslatorError(f"{folder}/model.safetensors does not load: {first}") from None
-    return translator, meta
-
-
-def _from_folder(folder: str):
-    from transformers import AutoConfig, AutoModelForSeq2SeqLM, AutoTokenizer
-
-    try:
-        config = AutoConfig.from_pretrained(folder)
-        return AutoModelForSeq2SeqLM.from_config(config), AutoTokenizer.from_pretrained(folder)
-    except (OSError, ValueError) as error:
-        raise TranslatorError(f"cannot rebuild the model in {folder}: {error}") from None
-
-
-def truth_of(mission: str) -> str:
-    """The ground-truth expression of a mission worded in the mission grammar."""
-    from goalgebra.algebra import parse_mission, satisfiable
-
-    return canonical(satisfiable(parse_mission(mission)))

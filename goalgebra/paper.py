@@ -13,3 +13,7 @@ APPENDIX_A: dict[str, tuple[float, float]] = {
     "pickup_purple": (0.996, 0.005),
     "pickup_yellow": (0.995, 0.008),
 }
+
+# Section 5 (tasks learned in series, 10 trials): how many fewer training steps the second
+# and the last task took than the first, with the pretrained and the randomly initialised T5.
+TRANSFER: dict[str, tuple[float, float]] = {"pretrained": (0.86, 0.98), "random": (0.06, 0.80)}

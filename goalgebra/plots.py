@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 
-from goalgebra.experiments import load_trials
+from goalgebra.serial import load_trials
 
 
 def plot_serial(runs: list[str], out: str) -> None:

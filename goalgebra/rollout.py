@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from goalgebra.algebra import NUM_GOALS, Expr, canonical
-from goalgebra.env import PickUpObjEnv
+from goalgebra.env import NO_GOAL, PickUpObjEnv
 
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(observations [B, ...], goals present [B, G]) -> actions [B]."""
@@ -28,20 +28,45 @@ def episode_seed(seed: int, episode: int) -> int:
 
 
 class RoomBatch:
-    """A fixed set of PickUpObj rooms reused across tasks (building a room costs more than
-    resetting it)."""
+    """A fixed set of PickUpObj rooms stepped together, reused across tasks (building a room
+    costs more than resetting it). ``obs``/``present`` hold each room's current observation
+    and the goals present in it; evaluation (``run``) and the DQN's experience collection
+    both step rooms through ``reset_room`` and ``step``."""
 
     def __init__(self, num_envs: int = 32, **env_kwargs):
+        if num_envs < 1:
+            raise ValueError(f"a batch needs at least one room, not {num_envs}")
         self.envs = [PickUpObjEnv(**env_kwargs) for _ in range(num_envs)]
+        self.obs = np.zeros((num_envs, *self.envs[0].observation_space.shape), dtype=np.uint8)
+        self.present = np.zeros((num_envs, NUM_GOALS), dtype=bool)
+        self.env_steps = 0  # every step taken in these rooms, for the cost of what used them
+
+    def reset_room(self, slot: int, seed: int, task: str | Expr | None = None) -> None:
+        o, info = self.envs[slot].reset(seed=seed, options=None if task is None
+                                        else {"task": task})
+        self.obs[slot], self.present[slot] = o, info["goals_present"]
+
+    def step(self, slots: np.ndarray, actions: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Step the rooms ``slots``: (next observations, goal reached or NO_GOAL, episode
+        ended, task succeeded), each ``[len(slots)]``. ``obs`` moves on to the next
+        observation; an ended room keeps its last one until it is reset."""
+        next_obs = np.empty((len(slots), *self.obs.shape[1:]), dtype=np.uint8)
+        reached = np.full(len(slots), NO_GOAL, dtype=np.int64)
+        ended = np.zeros(len(slots), dtype=bool)
+        success = np.zeros(len(slots), dtype=bool)
+        for k, (slot, action) in enumerate(zip(slots.tolist(), actions.tolist(), strict=True)):
+            o, _, terminated, truncated, info = self.envs[slot].step(action)
+            next_obs[k], reached[k] = o, info["goal"]
+            ended[k], success[k] = terminated or truncated, info["success"]
+        self.obs[slots] = next_obs
+        self.env_steps += len(slots)
+        return next_obs, reached, ended, success
 
     def run(self, policy: Policy, task: str | Expr, episodes: int, seed: int = 0) -> list[Episode]:
         """Run ``episodes`` episodes of ``task``; episode i is seeded ``episode_seed(seed, i)``."""
-        envs = self.envs[:episodes]
-        shape = envs[0].observation_space.shape
-        obs = np.zeros((len(envs), *shape), dtype=np.uint8)
-        present = np.zeros((len(envs), NUM_GOALS), dtype=bool)
-        running: dict[int, int] = {}  # env slot -> episode index
-        steps = np.zeros(len(envs), dtype=np.int64)
+        running: dict[int, int] = {}  # room slot -> episode index
+        steps = np.zeros(len(self.envs), dtype=np.int64)
         results: list[Episode | None] = [None] * episodes
         next_episode = 0
 
@@ -50,27 +75,24 @@ class RoomBatch:
             if next_episode >= episodes:
                 running.pop(slot, None)
                 return
-            o, info = envs[slot].reset(seed=episode_seed(seed, next_episode),
-                                       options={"task": task})
-            obs[slot], present[slot], steps[slot] = o, info["goals_present"], 0
+            self.reset_room(slot, episode_seed(seed, next_episode), task)
+            steps[slot] = 0
             running[slot] = next_episode
             next_episode += 1
 
-        for slot in range(len(envs)):
+        for slot in range(min(len(self.envs), episodes)):
             start(slot)
         while running:
             slots = np.fromiter(running, dtype=np.int64)
-            actions = policy(obs[slots], present[slots])
-            for slot, action in zip(slots.tolist(), actions.tolist(), strict=True):
-                o, _, terminated, truncated, info = envs[slot].step(action)
-                steps[slot] += 1
-                if terminated or truncated:
-                    results[running[slot]] = Episode(episode_seed(seed, running[slot]),
-                                                     info["success"], int(steps[slot]),
-                                                     info["goal"])
-                    start(slot)
-                else:
-                    obs[slot] = o
+            actions = policy(self.obs[slots], self.present[slots])
+            _, reached, ended, success = self.step(slots, np.asarray(actions))
+            steps[slots] += 1
+            for k in np.flatnonzero(ended).tolist():
+                slot = int(slots[k])
+                i = running[slot]
+                results[i] = Episode(episode_seed(seed, i), bool(success[k]), int(steps[slot]),
+                                     int(reached[k]))
+                start(slot)
         return results  # type: ignore[return-value]
 
 

@@ -46,3 +46,95 @@ def states():
     a = random_states(1, 40, seed=1)
     b = random_states(4, 40, seed=2)
     return np.concatenate([a[0], b[0]]), np.concatenate([a[1], b[1]])
+
+
+# --- translators: the real MiniLM tokenizer, tiny random models ----------------------------
+
+MISSION = "pick up the red ball"
+
+
+@pytest.fixture(scope="session")
+def tokenizer():
+    from transformers import AutoTokenizer
+
+    from goalgebra.translator import minilm_path
+
+    return AutoTokenizer.from_pretrained(minilm_path())
+
+
+def tiny_bert(tokenizer, layers: int = 1):
+    """A tiny random BERT encoder-decoder with MiniLM's vocabulary."""
+    import torch
+    from transformers import BertConfig, EncoderDecoderConfig, EncoderDecoderModel
+
+    kw = dict(vocab_size=tokenizer.vocab_size, hidden_size=32, num_hidden_layers=layers,
+              num_attention_heads=2, intermediate_size=64)
+    torch.manual_seed(0)
+    config = EncoderDecoderConfig.from_encoder_decoder_configs(
+        BertConfig(**kw), BertConfig(**kw, is_decoder=True, add_cross_attention=True))
+    model = EncoderDecoderModel(config=config)
+    model.config.decoder_start_token_id = tokenizer.cls_token_id
+    model.config.pad_token_id = tokenizer.pad_token_id
+    return model
+
+
+@pytest.fixture(scope="session")
+def tiny_t5_dir(tokenizer, tmp_path_factory):
+    """A tiny random T5 saved as a local folder, loaded back through from_pretrained (the
+    path the paper's T5-small takes where its weights are at hand)."""
+    import torch
+    from transformers import T5Config, T5ForConditionalGeneration
+
+    folder = tmp_path_factory.mktemp("tiny-t5")
+    torch.manual_seed(0)
+    config = T5Config(vocab_size=tokenizer.vocab_size, d_model=32, d_ff=64, num_layers=1,
+                      num_heads=2, d_kv=16, decoder_start_token_id=0, pad_token_id=0,
+                      eos_token_id=tokenizer.sep_token_id)
+    T5ForConditionalGeneration(config).save_pretrained(folder)
+    tokenizer.save_pretrained(folder)
+    return str(folder)
+
+
+@pytest.fixture(scope="session")
+def encoder():
+    """The pretrained MiniLM encoder and its tokenizer, as the pointer translator reads them."""
+    from transformers import AutoTokenizer, BertModel
+
+    from goalgebra.translator import minilm_path
+
+    path = minilm_path()
+    return BertModel.from_pretrained(path, add_pooling_layer=False), \
+        AutoTokenizer.from_pretrained(path)
+
+
+def cli(*args, timeout: int = 600):
+    """Run the goalgebra command in a subprocess."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "goalgebra.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def one_line_error(result, message: str) -> None:
+    """Exit status 2, no traceback, one line on stderr that holds ``message``."""
+    assert result.returncode == 2, (result.returncode, result.stderr)
+    assert "Traceback" not in result.stderr, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+@pytest.fixture(scope="session")
+def small_run(tmp_path_factory):
+    """A short default-preset run in a small room (5 x 5, 3 x 3 inside)."""
+    import torch
+
+    from goalgebra.dqn import make_config
+    from goalgebra.dqn_run import train
+
+    run = str(tmp_path_factory.mktemp("runs") / "small")
+    torch.manual_seed(0)
+    config = make_config(room_size=5, max_steps=12_000, eps_steps=6_000, eval_every=6_000,
+                         checkpoint_every=6_000, eval_episodes=10, updates_per_step=2, seed=0)
+    learners = train(config, run, progress=False, log=lambda _: None)
+    return run, config, learners

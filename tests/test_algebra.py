@@ -177,3 +177,17 @@ def test_extended_tasks_are_satisfiable_and_worded():
     for task in EXTENDED:
         assert goal_indices(task)
         assert equivalent(parse_mission(describe(task)), task)
+
+
+def test_the_transfer_missions_are_babyai_wordings_read_back_as_their_tasks():
+    from goalgebra.algebra import CONJUNCTIONS, mission_of, reading_sets, truth_of
+
+    for task in CONJUNCTIONS:
+        assert equivalent(truth_of(mission_of(task)), task)
+    sets = reading_sets()
+    assert [len(sets[k][0]) for k in ("zero_shot", "other_wordings", "synonyms")] == [18, 54, 14]
+    assert "pick up the violet sphere" in sets["synonyms"][0]
+    for missions, truths in sets.values():  # each mission names its truth's colour and type
+        for mission, truth in zip(missions, truths, strict=True):
+            words = [w.removeprefix("pickup_") for w in truth.split(" and ")]
+            assert all(w in mission or w in ("grey", "purple", "ball", "box") for w in words)

@@ -37,7 +37,8 @@ def test_evaluate_json_schema():
 
 def test_follow_acts_and_writes_a_gif(tmp_path):
     gif = tmp_path / "episode.gif"
-    result = run("follow", "pick up a ball that is not red", "--distractors", "4", "--gif", str(gif))
+    result = run("follow", "pick up a ball that is not red", "--grammar-parser", "--distractors",
+                 "4", "--gif", str(gif))
     assert result.returncode == 0, result.stderr
     assert "expression: pickup_ball and not pickup_red" in result.stdout
     assert "success" in result.stdout
@@ -52,9 +53,10 @@ def test_follow_acts_and_writes_a_gif(tmp_path):
     (["evaluate", "--distractors", "many"], "not a whole number"),
     (["evaluate", "--distractors", "40"], "do not fit"),
     (["evaluate", "--policy", "magic"], "invalid choice"),
-    (["follow", "pick up the pink ball"], "unknown word 'pink'"),
-    (["follow", ""], "empty mission"),
+    (["follow", "pick up the pink ball", "--grammar-parser"], "unknown word 'pink'"),
+    (["follow", "", "--grammar-parser"], "empty mission"),
     (["follow", "pick up the red ball", "--gif", "/no/such/folder/x.gif"], "does not exist"),
+    (["follow", "pick up the red ball", "--model", "/no/such/model"], "no translator in"),
     (["frobnicate"], "invalid choice"),
     ([], "required"),
 ])

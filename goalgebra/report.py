@@ -1,0 +1,144 @@
+"""The paper's tables from result folders: Appendix A (learned primitives) and the headline
+transfer table (fewer steps for later tasks), beside the paper's numbers."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import statistics
+
+import numpy as np
+
+from goalgebra import storage
+from goalgebra.paper import APPENDIX_A, TRANSFER
+
+
+def primitives_table(runs: list[str], episodes: int, seed: int,
+                     csv_path: str | None = None) -> str:
+    """Appendix A: success over ``episodes`` per primitive, mean ± std across ``runs``."""
+    from goalgebra.algebra import PRIMITIVES
+    from goalgebra.dqn_run import load_run
+    from goalgebra.qnets import LearnedValues
+    from goalgebra.rollout import evaluate
+    from goalgebra.values import ComposedPolicy
+
+    per_task: dict[str, list[float]] = {p: [] for p in PRIMITIVES}
+    for folder in runs:
+        run = load_run(folder)
+        values = LearnedValues(run.learners, run.config.device)
+        report = evaluate(lambda task, v=values: ComposedPolicy(v, task), PRIMITIVES, episodes,
+                          seed=seed, **run.config.room())
+        for task, result in report["tasks"].items():
+            per_task[task].append(result["success"])
+    rows = [(task, statistics.mean(v), statistics.stdev(v) if len(v) > 1 else 0.0,
+             *APPENDIX_A[task]) for task, v in per_task.items()]
+    lines = [f"| task primitive | success ({len(runs)} runs, {episodes} episodes) "
+             "| paper (10 runs) |", "|---|---:|---:|"]
+    lines += [f"| {t} | {m:.3f} ± {s:.3f} | {pm:.3f} ± {ps:.3f} |" for t, m, s, pm, ps in rows]
+    if csv_path:
+        _write_csv(csv_path, ["task", "success_mean", "success_std", "runs", "episodes",
+                              "paper_mean", "paper_std"],
+                   [[t, f"{m:.4f}", f"{s:.4f}", len(runs), episodes, pm, ps]
+                    for t, m, s, pm, ps in rows])
+    return "\n".join(lines)
+
+
+def _write_csv(path: str, header: list[str], rows: list[list]) -> None:
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(rows)
+    storage.write_atomic(path, text.getvalue())
+
+
+# --- the headline transfer table ---------------------------------------------------------------
+
+
+def reduction(first: np.ndarray, later: np.ndarray) -> float:
+    """1 - mean(later) / mean(first): how many fewer steps a later task took than the first."""
+    mean_first = float(np.mean(first))
+    return float("nan") if mean_first == 0 else 1.0 - float(np.mean(later)) / mean_first
+
+
+def reduction_interval(first: np.ndarray, later: np.ndarray, seed: int = 0
+                       ) -> tuple[float, float]:
+    """95% confidence interval of ``reduction`` over trials: a percentile bootstrap with the
+    trials resampled in pairs (scipy). Where every resample gives the same value (identical
+    trials) the interval is that value."""
+    from scipy.stats import bootstrap
+
+    point = reduction(first, later)
+    if len(first) < 2 or np.isnan(point) or (np.ptp(first) == 0 and np.ptp(later) == 0):
+        return point, point
+    with np.errstate(divide="ignore", invalid="ignore"):
+        result = bootstrap((first, later), reduction, paired=True, vectorized=False,
+                           n_resamples=2000, confidence_level=0.95, method="percentile",
+                           rng=np.random.default_rng(seed))
+    low, high = result.confidence_interval
+    return float(low), float(high)
+
+
+def setting_of(folder: str) -> dict:
+    """What a serial folder's trials were run with, in the table's terms."""
+    config = storage.read_json(os.path.join(folder, "config.json"))
+    translator, tune = config["translator"], config["finetune"]
+    return {"design": translator["design"], "init": translator["init"],
+            "feedback": tune["feedback"], "distractors": tune["num_distractors"]}
+
+
+def transfer_row(folder: str) -> dict:
+    """One setting's headline numbers from its trials."""
+    from goalgebra.serial import load_trials
+
+    records = load_trials(folder)
+    if not records:
+        raise ValueError(f"{folder} holds no finished trial (no trials.jsonl)")
+    steps = np.array([r["steps"] for r in records], dtype=float)
+    row = {"folder": folder, **setting_of(folder), "trials": len(records),
+           "task1_steps": float(steps[:, 0].mean()),
+           "task2_reduction": float("nan"), "task2_ci": (float("nan"),) * 2,
+           "last_reduction": float("nan"), "last_ci": (float("nan"),) * 2,
+           "solved_at_zero_later": float((steps[:, 1:] == 0).mean()) if steps.shape[1] > 1
+           else float("nan"),
+           "capped": float(np.mean([not s for r in records for s in r["solved"]]))}
+    if steps.shape[1] > 1:
+        row["task2_reduction"] = reduction(steps[:, 0], steps[:, 1])
+        row["task2_ci"] = reduction_interval(steps[:, 0], steps[:, 1])
+        row["last_reduction"] = reduction(steps[:, 0], steps[:, -1])
+        row["last_ci"] = reduction_interval(steps[:, 0], steps[:, -1])
+    return row
+
+
+def _pct(x: float) -> str:
+    return "n/a" if x != x else f"{x:.0%}"
+
+
+def _with_ci(x: float, ci: tuple[float, float]) -> str:
+    return _pct(x) if ci[0] != ci[0] or ci[0] == ci[1] == x else \
+        f"{_pct(x)} [{_pct(ci[0])}, {_pct(ci[1])}]"
+
+
+def headline_table(folders: list[str], csv_path: str | None = None) -> str:
+    """Markdown: per setting, the reduction of mean steps from task 1 to task 2 and to the
+    last task with 95% bootstrap intervals, beside the paper's; the share of later tasks
+    solved at iteration 0 and of tasks that hit the step cap."""
+    rows = [transfer_row(f) for f in folders]
+    lines = ["| setting | trials | task 1 steps | task 2: fewer steps [95% CI] | paper | "
+             "last task: fewer steps [95% CI] | paper | later tasks solved at 0 | tasks at "
+             "the cap |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        paper = TRANSFER[r["init"]]
+        name = f"{r['design']}, {r['init']}, {r['feedback']}, {r['distractors']} dist."
+        lines.append(f"| {name} | {r['trials']} | {r['task1_steps']:.1f} | "
+                     f"{_with_ci(r['task2_reduction'], r['task2_ci'])} | {paper[0]:.0%} | "
+                     f"{_with_ci(r['last_reduction'], r['last_ci'])} | {paper[1]:.0%} | "
+                     f"{_pct(r['solved_at_zero_later'])} | {_pct(r['capped'])} |")
+    if csv_path:
+        keys = ["folder", "design", "init", "feedback", "distractors", "trials", "task1_steps",
+                "task2_reduction", "last_reduction", "solved_at_zero_later", "capped"]
+        _write_csv(csv_path, keys + ["task2_ci_low", "task2_ci_high", "last_ci_low",
+                                     "last_ci_high", "paper_task2", "paper_last"],
+                   [[r[k] for k in keys] + [*r["task2_ci"], *r["last_ci"],
+                                            *TRANSFER[r["init"]]] for r in rows])
+    return "\n".join(lines)

@@ -1,0 +1,54 @@
+"""Rewards for translations; the values are the paper's, written here, not read from the code."""
+
+import pytest
+
+from goalgebra.exact import ExactValues
+from goalgebra.feedback import env_reward, logic_reward
+from goalgebra.finetune import FinetuneConfig, step_rewards
+from goalgebra.rollout import Episode, RoomBatch
+from goalgebra.values import ComposedPolicy
+
+TRUTH = "pickup_red and pickup_ball"
+
+
+def test_logic_reward_is_plus_one_for_the_goal_set_and_minus_one_otherwise():
+    assert logic_reward("pickup_ball and pickup_red", TRUTH) == 1.0
+    assert logic_reward("pickup_red and not pickup_box and not pickup_key", TRUTH) == 1.0
+    assert logic_reward("pickup_red", TRUTH) == -1.0  # a strict superset is wrong
+    assert logic_reward("pickup_red and", TRUTH) == -1.0  # invalid
+    assert logic_reward("", TRUTH) == -1.0
+
+
+class FixedRooms:
+    """Rollouts of which exactly ``wins`` succeed."""
+
+    def __init__(self, wins):
+        self.wins = wins
+
+    def run(self, policy, task, episodes, seed=0):
+        return [Episode(i, i < self.wins, 5, 0) for i in range(episodes)]
+
+
+@pytest.mark.parametrize("wins, expected", [(10, 1.0), (0, -2.0), (7, (7 - 2 * 3) / 10)])
+def test_env_reward_is_the_mean_of_plus_one_per_success_and_minus_two_per_failure(wins,
+                                                                                  expected):
+    assert env_reward("pickup_red", TRUTH, ExactValues(), FixedRooms(wins), 10) == \
+        pytest.approx(expected)
+    assert env_reward("and and", TRUTH, ExactValues(), FixedRooms(wins), 10) == -1.0
+
+
+def test_env_reward_rolls_the_expression_out_in_rooms_of_the_true_task():
+    rooms, exact = RoomBatch(10), ExactValues()
+    assert env_reward(TRUTH, TRUTH, exact, rooms, 10) == 1.0  # the exact policy: every time
+    episodes = rooms.run(ComposedPolicy(exact, "pickup_red"), TRUTH, 10, seed=0)
+    wins = sum(e.success for e in episodes)
+    assert env_reward("pickup_red", TRUTH, exact, rooms, 10, seed=0) == \
+        pytest.approx((wins - 2 * (10 - wins)) / 10)
+
+
+def test_env_rewards_share_their_rooms_within_a_step():
+    config = FinetuneConfig(feedback="env", rollouts=20)
+    texts = [TRUTH, "pickup_red", "pickup_red", "pickup_ball"]
+    rewards = step_rewards(texts, TRUTH, ExactValues(), config, RoomBatch(20), seed=5)
+    assert rewards[0] == 1.0 and rewards[1] == rewards[2]  # same rooms: same reward
+    assert all(r <= rewards[0] for r in rewards)  # partial expressions never beat the truth

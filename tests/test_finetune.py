@@ -1,0 +1,102 @@
+"""RL fine-tuning of a translator on one mission: the solved check, the update, learning."""
+
+import pytest
+import torch
+
+from goalgebra.algebra import truth_of
+from goalgebra.exact import ExactValues
+from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, solved, train_step
+from goalgebra.rollout import Episode
+from goalgebra.seq2seq import Seq2SeqConfig, Seq2SeqTranslator
+from tests.conftest import MISSION, tiny_bert
+
+TRUTH = truth_of(MISSION)
+
+
+class FixedRooms:
+    """Rooms whose rollouts succeed a given number of times (the solved check's input)."""
+
+    def __init__(self, wins: int):
+        self.wins = wins
+
+    def run(self, policy, task, episodes, seed=0):
+        return [Episode(i, i < self.wins, 5, 0) for i in range(episodes)]
+
+
+class Greedy:
+    def __init__(self, text):
+        self.text = text
+
+    def translate(self, mission):
+        return self.text, 1.0
+
+
+@pytest.mark.parametrize("wins, expected", [(94, False), (95, True), (100, True), (0, False)])
+def test_solved_needs_95_of_100_rollouts(wins, expected):
+    config = FinetuneConfig(solved_by="rollouts", check_episodes=100)
+    ok, text, successes = solved(Greedy("pickup_red"), MISSION, TRUTH, ExactValues(),
+                                 FixedRooms(wins), config, seed=0)
+    assert (ok, text, successes) == (expected, "pickup_red", wins)
+
+
+def test_solved_by_equivalence_asks_for_the_goal_set_whatever_the_rollouts():
+    config = FinetuneConfig(solved_by="equivalence", check_episodes=100)
+    assert not solved(Greedy("pickup_red"), MISSION, TRUTH, ExactValues(), FixedRooms(100),
+                      config, 0)[0]
+    assert solved(Greedy("pickup_ball and pickup_red"), MISSION, TRUTH, ExactValues(),
+                  FixedRooms(0), config, 0)[0]
+    assert not solved(Greedy("pickup_red and"), MISSION, TRUTH, ExactValues(), FixedRooms(100),
+                      FinetuneConfig(solved_by="rollouts", check_episodes=100), 0)[0]
+
+
+def test_a_training_step_makes_the_rewarded_expression_likelier(tokenizer):
+    import numpy as np
+
+    from goalgebra.rollout import RoomBatch
+
+    tr = Seq2SeqTranslator(tiny_bert(tokenizer), tokenizer, Seq2SeqConfig())
+    config = FinetuneConfig(samples=32, lr=1e-2, entropy_bonus=0.0, frozen="none")
+    optimizer = make_optimizer(tr, config)
+    truth = [tr.tokens.index("pickup_red"), tr.tokens.index("and"),
+             tr.tokens.index("pickup_ball")]
+    before = tr.log_prob(MISSION, [truth])[0].item()
+    made = train_step(tr, optimizer, MISSION, TRUTH, ExactValues(), config,
+                      np.random.default_rng(0), torch.Generator().manual_seed(0), RoomBatch(1))
+    after = tr.log_prob(MISSION, [truth])[0].item()
+    assert made and after > before
+
+
+def test_finetuning_a_tiny_model_learns_a_first_task(tokenizer):
+    solved_seeds = []
+    for seed in range(3):  # a 1-layer random model at a high lr: most seeds, not every one
+        tr = Seq2SeqTranslator(tiny_bert(tokenizer), tokenizer, Seq2SeqConfig())
+        config = FinetuneConfig(lr=3e-3, max_steps=150, check_every=10, seed=seed,
+                                frozen="none")
+        result = finetune(tr, make_optimizer(tr, config), MISSION, TRUTH, ExactValues(),
+                          config, log=lambda _: None)
+        assert result["checks"][0]["step"] == 0 and result["samples"] == 8 * result["steps"]
+        assert result["env_steps"] == 0  # logic feedback, solved by equivalence: no rollouts
+        solved_seeds.append(result["solved"])
+    assert sum(solved_seeds) >= 2, solved_seeds
+
+
+def test_env_feedback_counts_the_env_steps_it_consumes(tokenizer):
+    tr = Seq2SeqTranslator(tiny_bert(tokenizer), tokenizer, Seq2SeqConfig())
+    config = FinetuneConfig(feedback="env", rollouts=4, max_steps=2, check_every=100,
+                            solved_by="rollouts", check_episodes=3, frozen="none")
+    result = finetune(tr, make_optimizer(tr, config), MISSION, TRUTH, ExactValues(), config,
+                      log=lambda _: None)
+    # one check of 3 rollouts, then per step each distinct sampled expression's 4 rollouts:
+    # every episode lasts between 1 and 50 steps
+    assert result["steps"] in (0, 2)
+    if result["steps"] == 2:
+        assert 3 + 2 * 4 <= result["env_steps"] <= 50 * (3 + 2 * 8 * 4)
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="check_episodes"):
+        FinetuneConfig(solved_by="rollouts", check_episodes=0)
+    with pytest.raises(ValueError, match="'lr'"):
+        FinetuneConfig(lr=-1.0)
+    with pytest.raises(ValueError, match="'frozen'"):
+        FinetuneConfig(frozen="everything")

@@ -1,0 +1,56 @@
+"""Settings as dataclasses: checked values, configs read back, options made from fields."""
+
+import argparse
+import dataclasses
+
+import pytest
+
+from goalgebra.options import add_options, from_dict, overrides, setting, validate
+
+
+@dataclasses.dataclass(frozen=True)
+class Example:
+    rate: float = setting(0.1, "a rate", above=0)
+    count: int = setting(3, "a count", minimum=1)
+    mode: str = setting("a", "a mode", choices=("a", "b"))
+    flag: bool = setting(False, "a flag")
+    prior: float | None = setting(None, "an optional prior")
+    names: list[str] = setting(help="some names", choices=("x", "y"), factory=lambda: ["x"])
+
+    def __post_init__(self):
+        validate(self)
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"rate": 0.0}, "'rate' must be above 0"),
+    ({"rate": float("nan")}, "'rate' cannot be nan"),
+    ({"count": 0}, "'count' must be at least 1"),
+    ({"count": 2.5}, "'count' cannot be 2.5"),
+    ({"count": True}, "'count' cannot be True"),
+    ({"mode": "c"}, "'mode' cannot be 'c'; choose from a, b"),
+    ({"flag": "yes"}, "'flag' cannot be 'yes'"),
+    ({"prior": "high"}, "'prior' cannot be 'high'"),
+    ({"names": ["z"]}, "'names' cannot be"),
+])
+def test_bad_values_are_named(bad, message):
+    with pytest.raises(ValueError, match=message):
+        Example(**bad)
+
+
+def test_a_saved_config_reads_back_and_a_bad_one_is_named():
+    config = Example(rate=0.5, names=["y"])
+    assert from_dict(Example, dataclasses.asdict(config), "x") == config
+    with pytest.raises(ValueError, match="unknown setting 'speed'"):
+        from_dict(Example, {"speed": 1}, "x")
+    with pytest.raises(ValueError, match="not a settings object"):
+        from_dict(Example, [1, 2, 3], "x")
+
+
+def test_options_override_only_the_fields_given():
+    parser = argparse.ArgumentParser()
+    add_options(parser, Example, Example(count=7))
+    assert overrides(parser.parse_args([]), Example) == {}
+    args = parser.parse_args(["--rate", "0.2", "--flag", "--prior", "none", "--names", "x,y"])
+    assert overrides(args, Example) == {"rate": 0.2, "flag": True, "prior": None,
+                                        "names": ["x", "y"]}
+    assert "(default: 7)" in parser.format_help()  # the preset's value, not the class's

@@ -1,0 +1,27 @@
+"""Figures of serial runs, from their trials."""
+
+import json
+
+from tests.conftest import cli, one_line_error
+from tests.test_serial import record
+
+
+def test_plot_draws_a_run_and_writes_the_numbers_behind_it(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    records = [record(0, [10, 0]), record(1, [20, 4])]
+    for r in records:
+        r["other_wordings"] = [[False] * 54, [True] * 54, [True] * 54]
+        r["synonyms"] = [[False] * 14, [True] * 7 + [False] * 7, [True] * 14]
+    (run / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    result = cli("plot", str(run), "--out", str(tmp_path / "figure.png"))
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "figure.png").read_bytes()[:4] == b"\x89PNG"
+    rows = [r.split(",") for r in (tmp_path / "figure.csv").read_text().splitlines()]
+    assert rows[0][4] == "synonyms_mean" and len(rows) == 1 + 3  # before, after 1, after 2
+    assert rows[2][2] == "1.0000" and rows[2][4] == "0.5000" and rows[2][5] == "15.00"
+    assert rows[3][5] == "2.00"
+
+
+def test_plot_refuses_a_folder_without_trials(tmp_path):
+    one_line_error(cli("plot", str(tmp_path)), "no finished trial")

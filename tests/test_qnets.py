@@ -1,0 +1,32 @@
+"""The Q-networks' inputs: the egocentric view the default network reads."""
+
+import torch
+
+from goalgebra.env import PickUpObjEnv
+from goalgebra.qnets import egocentric
+
+
+def test_egocentric_view_turns_with_the_agent():
+    """An object one cell ahead of the agent is straight above the centre whichever way the
+    agent faces; one cell to its right is right of the centre."""
+    env = PickUpObjEnv(num_distractors=0)
+    env.reset(seed=0)
+    target = next(o for o in (env.grid.get(x, y) for x in range(7) for y in range(7))
+                  if o is not None and o.type != "wall")
+    env.grid.set(*target.cur_pos, None)
+    env.room_grid[0][0].objs = [target]
+    center = 5  # 2 * 7 - 3 = 11 cells across
+
+    def view_with_object_at(x, y):
+        target.cur_pos = (x, y)
+        env._static = env._encode_room()  # the room encoding is built from its objects
+        return egocentric(torch.as_tensor(env.gen_obs()[None]))
+
+    for d, (dx, dy) in enumerate([(1, 0), (0, 1), (-1, 0), (0, -1)]):
+        env.agent_pos, env.agent_dir = (3, 3), d
+        wall, kind = view_with_object_at(3 + dx, 3 + dy)
+        assert kind[0, center - 1, center] >= 0 and (kind[0] >= 0).sum() == 1
+        assert not wall[0, center - 1, center] and wall[0, 0].all()
+        right = (-dy, dx)  # minigrid's y axis points down
+        _, kind = view_with_object_at(3 + right[0], 3 + right[1])
+        assert kind[0, center, center + 1] >= 0

@@ -1,0 +1,102 @@
+"""Tasks learned in series: the harness, its folder, its summary, and the presets."""
+
+import dataclasses
+import json
+
+import pytest
+
+from goalgebra.exact import ExactValues
+from goalgebra.finetune import FinetuneConfig
+from goalgebra.pointer import PointerConfig
+from goalgebra.seq2seq import Seq2SeqConfig
+from goalgebra.serial import CSV_COLUMNS, PRESETS, SerialConfig, load_trials, run_serial, summarize
+from tests.conftest import cli, one_line_error
+
+QUIET = {"log": lambda _: None}
+
+
+def test_presets_hold_the_documented_settings():
+    best, paper = PRESETS["best"], PRESETS["paper"]
+    assert best == SerialConfig()  # the default everywhere
+    assert best.translator == PointerConfig(design="mix", init="pretrained", distinct=True,
+                                            repeat_prior=0.0, end_prior=0.5, coverage=5.0,
+                                            query_gain=1.0)
+    assert (best.finetune.check_every, best.finetune.solved_by, best.finetune.lr,
+            best.finetune.entropy_bonus, best.finetune.max_steps) == \
+        (5, "equivalence", 3e-3, 0.05, 200)
+    assert best.trials == 10 and best.tasks == 18
+    assert isinstance(paper.translator, Seq2SeqConfig) and paper.translator.model == "minilm"
+    f = paper.finetune
+    assert (f.check_every, f.solved_by, f.check_episodes, f.solved_successes, f.lr) == \
+        (100, "rollouts", 100, 95, 1e-4)
+
+
+def test_tasks_in_series_transfer_and_an_interrupted_run_keeps_its_trials(tmp_path):
+    tune = FinetuneConfig(check_every=1, max_steps=60)
+    config = SerialConfig(translator=PointerConfig(design="copy", distinct=False,
+                                                   repeat_prior=10.0, end_prior=None,
+                                                   coverage=0.0),
+                          finetune=tune, trials=1, tasks=4)
+    records = run_serial(config, str(tmp_path), ExactValues(), **QUIET)
+    assert len(records) == 1 and all(records[0]["solved"])
+    assert sum(records[0]["zero_shot"][-1]) >= 16  # 4 tasks trained, 18 missions read
+    more = dataclasses.replace(config, trials=2)  # a second call adds a trial, keeps the first
+    again = run_serial(more, str(tmp_path), ExactValues(), **QUIET)
+    assert again[0] == records[0] and len(load_trials(str(tmp_path))) == 2
+    summary = summarize(again)
+    assert summary["trials"] == 2 and len(summary["zero_shot_mean"]) == 5
+    rows = (tmp_path / "results.csv").read_text().splitlines()
+    assert rows[0] == ",".join(CSV_COLUMNS) and len(rows) == 1 + 2 * 4
+    assert [r.split(",")[:2] for r in rows[1:3]] == [["0", "1"], ["0", "2"]]
+
+
+def test_one_task_learned_with_the_best_preset_reads_every_mission(tmp_path):
+    """The transfer experiment's headline in miniature: after the first task (5 steps, the
+    check interval) the 18 missions, the other wordings and the synonym missions are all read
+    right, so the second task costs 0 steps."""
+    from goalgebra.translator import load_translator
+
+    config = dataclasses.replace(PRESETS["best"], trials=1, tasks=2)
+    record = run_serial(config, str(tmp_path), ExactValues(), save_models=True, **QUIET)[0]
+    assert sum(record["zero_shot"][0]) == 0 and record["steps"] == [5, 0]
+    assert all(record["zero_shot"][1]) and all(record["other_wordings"][1])
+    assert all(record["synonyms"][1])  # "pick up the violet sphere", ...
+    assert record["env_steps"] == [0, 0] and record["updates"][1] == 0
+    back, meta = load_translator(str(tmp_path / "trial-0"))
+    assert back.distinct and meta["config"]["coverage"] == 5.0
+
+
+def test_a_series_of_one_task_summarises_without_ratios(tmp_path):
+    config = dataclasses.replace(PRESETS["best"], trials=1, tasks=1)
+    summary = summarize(run_serial(config, str(tmp_path), ExactValues(), **QUIET))
+    assert summary["task2_reduction"] is None and summary["solved_at_zero_after_third"] is None
+    assert len(summary["zero_shot_mean"]) == 2
+
+
+def record(trial, steps):
+    n = len(steps)
+    return {"trial": trial, "order": ["pickup_red and pickup_ball"] * n, "steps": steps,
+            "solved": [s < 200 for s in steps], "zero_shot": [[False] * 18] + [[True] * 18] * n}
+
+
+def test_summary_of_synthetic_trials_is_computed_from_the_right_positions():
+    records = [record(0, [10, 2, 0, 0, 1]), record(1, [30, 0, 0, 0, 3])]
+    s = summarize(records)
+    assert s["mean_steps_per_task"] == [20.0, 1.0, 0.0, 0.0, 2.0]
+    assert s["task2_reduction"] == pytest.approx(1 - 1 / 20)
+    assert s["last_reduction"] == pytest.approx(1 - 2 / 20)
+    assert s["solved_at_zero_after_third"] == pytest.approx(2 / 4)  # positions 4 and 5
+    assert s["unsolved"] == 0 and s["zero_shot_dips_per_trial"] == [0, 0]
+
+
+def test_serial_refuses_a_folder_of_another_configuration_and_bad_options(tmp_path):
+    (tmp_path / "trials.jsonl").write_text(json.dumps({"trial": 0, "steps": [1]}) + "\n")
+    (tmp_path / "config.json").write_text("{}")
+    one_line_error(cli("serial", "--out", str(tmp_path)), "another configuration")
+    one_line_error(cli("plot", str(tmp_path / "nothing")), "no finished trial")
+    one_line_error(cli("serial", "--design", "seq2seq", "--end-prior", "1", "--out",
+                       str(tmp_path / "new")), "pointer designs")
+    one_line_error(cli("serial", "--tasks", "0", "--out", str(tmp_path / "new")),
+                   "at least 1")
+    one_line_error(cli("serial", "--tasks", "19", "--out", str(tmp_path / "new")),
+                   "at most 18")
