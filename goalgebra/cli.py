@@ -26,9 +26,7 @@ from goalgebra.algebra import (
     truth_of,
 )
 from goalgebra.storage import CheckpointError
-
-DEFAULT_TRANSLATOR = os.path.join("runs", "translator")
-"""Where ``finetune`` and ``reproduce`` leave the translator that ``follow`` uses by default."""
+from goalgebra.translator import DEFAULT_TRANSLATOR  # noqa: E402
 
 
 class UsageError(Exception):
@@ -379,6 +377,16 @@ def cmd_serial(args) -> None:
     print(f"trials, results.csv, summary and config in {args.out}")
 
 
+def cmd_reproduce(args) -> None:
+    from goalgebra.experiments import PRESETS, reproduce
+    from goalgebra.options import with_overrides
+
+    config = with_overrides(PRESETS[args.preset], args)
+    report = reproduce(config, args.out, executor=args.executor, workers=args.workers,
+                       address=args.address, log=_quiet(args))
+    print(f"report in {report}; figures in {os.path.join(args.out, 'figures')}")
+
+
 def cmd_plot(args) -> None:
     from goalgebra.plots import plot_serial
 
@@ -413,6 +421,26 @@ def _serial_parser(sub) -> None:
                    help="keep each trial's final translator in OUT/trial-K")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(command_fn=cmd_serial)
+
+
+def _reproduce_parser(sub) -> None:
+    from goalgebra.experiments import PRESETS, ReproduceConfig
+    from goalgebra.options import add_options
+
+    p = sub.add_parser("reproduce", help="the paper's experiments end to end: values, the "
+                       "grid of tasks in series, figures, table, REPORT.md",
+                       description="quick (the default): the paper's effects with fewer "
+                                   "trials, under 20 minutes on 2 cores; paper: everything, "
+                                   "10 trials a setting, hours. Resumes where it stopped.")
+    p.add_argument("--preset", default="quick", choices=list(PRESETS),
+                   help="quick or paper (default: quick)")
+    add_options(p, ReproduceConfig, PRESETS["quick"],
+                skip=("preset", "inits", "feedbacks", "distractors"))
+    _executor_options(p)
+    p.add_argument("--out", default=os.path.join("runs", "reproduce"), metavar="DIR",
+                   help="folder for everything (default: runs/reproduce)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(command_fn=cmd_reproduce)
 
 
 def _finetune_parser(sub) -> None:
@@ -494,6 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"a fine-tuned translator (default: {DEFAULT_TRANSLATOR})")
     p.set_defaults(command_fn=cmd_translate)
 
+    _reproduce_parser(sub)
     _finetune_parser(sub)
     _serial_parser(sub)
     p = sub.add_parser("plot", help="figures of serial runs: zero-shot and steps per task")

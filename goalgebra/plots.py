@@ -51,5 +51,143 @@ def plot_serial(runs: list[str], out: str) -> None:
     zero_ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
-    with open(os.path.splitext(out)[0] + ".csv", "w") as f:
-        f.write("\n".join(rows) + "\n")
+    plt.close(fig)
+    from goalgebra import storage
+
+    storage.write_atomic(os.path.splitext(out)[0] + ".csv", "\n".join(rows) + "\n")
+
+
+# --- the paper's figures, from a reproduce folder ------------------------------------------------
+
+FIG3_PANELS = [
+    ("a", "pretraining, env feedback", [("pretrained", "env", 1), ("random", "env", 1)]),
+    ("b", "pretraining, logic feedback", [("pretrained", "logic", 1), ("random", "logic", 1)]),
+    ("c", "env vs logic feedback, random init", [("random", "env", 1), ("random", "logic", 1)]),
+    ("d", "env vs logic feedback, pretrained", [("pretrained", "env", 1),
+                                                ("pretrained", "logic", 1)]),
+    ("e", "pretraining, 4 distractors, env feedback", [("pretrained", "env", 4),
+                                                        ("random", "env", 4)]),
+]
+DESIGN_LABELS = {"best": "pointer (best)", "control": "encoder-decoder (paper's)"}
+
+
+def _steps(folder: str) -> np.ndarray | None:
+    records = load_trials(folder) if os.path.isdir(folder) else []
+    return np.array([r["steps"] for r in records], dtype=float) if records else None
+
+
+def _save(fig, out: str, stem: str, rows: list[str]) -> list[str]:
+    from goalgebra import storage
+
+    paths = []
+    for ext in ("png", "pdf"):
+        path = os.path.join(out, f"{stem}.{ext}")
+        fig.savefig(path, dpi=120)
+        paths.append(path)
+    storage.write_atomic(os.path.join(out, f"{stem}.csv"), "\n".join(rows) + "\n")
+    return paths
+
+
+def plot_fig3(serial_dir: str, out: str) -> list[str]:
+    """Fig. 3a-e: mean training steps per task position, with a band of +-1 std over trials,
+    one panel per comparison the paper makes, the best design and the control in each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(FIG3_PANELS), figsize=(4.2 * len(FIG3_PANELS), 3.6),
+                             sharey=True)
+    rows = ["panel,setting,position,steps_mean,steps_std,trials"]
+    for ax, (key, title, cells) in zip(axes, FIG3_PANELS, strict=True):
+        drawn = 0
+        for design, style in (("best", "-"), ("control", "--")):
+            for (init, feedback, d), color in zip(cells, ("C0", "C3"), strict=True):
+                name = f"{design}-{init}-{feedback}-d{d}"
+                steps = _steps(os.path.join(serial_dir, name))
+                if steps is None:
+                    continue
+                mean, std = steps.mean(0), steps.std(0)
+                x = np.arange(1, len(mean) + 1)
+                label = f"{DESIGN_LABELS[design]}, {init if 'pretrain' in title else feedback}"
+                ax.plot(x, mean, style, color=color, marker="o", ms=3, label=label)
+                ax.fill_between(x, np.maximum(mean - std, 0), mean + std, color=color,
+                                alpha=0.15)
+                rows += [f"{key},{name},{i + 1},{m:.3f},{s:.3f},{len(steps)}"
+                         for i, (m, s) in enumerate(zip(mean, std, strict=True))]
+                drawn += 1
+        ax.set(title=f"({key}) {title}", xlabel="task position in the series")
+        ax.set_yscale("symlog", linthresh=1)
+        if drawn:
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "not run in this preset", ha="center", transform=ax.transAxes)
+    axes[0].set_ylabel("training steps to solve (mean ± std)")
+    fig.tight_layout()
+    paths = _save(fig, out, "fig3", rows)
+    plt.close(fig)
+    return paths
+
+
+def plot_fig4(difficulty: list[dict], out: str) -> list[str]:
+    """Fig. 4: translation difficulty, each task learned alone (logic feedback): the first
+    step at which the greedy translation is right (mean ± std over trials) and, hollow, the
+    step at which the protocol's checks call it solved; tasks grouped by type."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from goalgebra.algebra import CONJUNCTIONS, TYPES, kind_of
+
+    order = sorted(CONJUNCTIONS, key=lambda t: (TYPES.index(kind_of(t)[1]), t))
+    designs = sorted({r["design"] for r in difficulty})
+    fig, axes = plt.subplots(1, len(designs), figsize=(7 * len(designs), 3.8), squeeze=False)
+    rows = ["design,task,first_right_mean,first_right_std,protocol_mean,unsolved,trials"]
+    for ax, design in zip(axes[0], designs, strict=True):
+        for i, task in enumerate(order):
+            runs = [r for r in difficulty if r["design"] == design and r["task"] == task]
+            cap = runs[0]["max_steps"] if runs else 0
+            first = np.array([cap if r["first_right"] is None else r["first_right"]
+                              for r in runs], dtype=float)
+            protocol = np.array([cap if r["protocol"] is None else r["protocol"] for r in runs],
+                                dtype=float)
+            color = f"C{TYPES.index(kind_of(task)[1])}"
+            ax.bar(i, first.mean(), yerr=first.std(), color=color, alpha=0.7)
+            ax.plot(i, protocol.mean(), "o", mfc="none", color="k", ms=5)
+            rows.append(f"{design},{task},{first.mean():.3f},{first.std():.3f},"
+                        f"{protocol.mean():.3f},{sum(r['first_right'] is None for r in runs)},"
+                        f"{len(runs)}")
+        ax.set_xticks(range(len(order)), [" ".join(kind_of(t)) for t in order], rotation=70,
+                      fontsize=7)
+        ax.set(title=f"{DESIGN_LABELS.get(design, design)}: each task learned alone",
+               ylabel="first step translated right (bars); solved by the checks (o)")
+    fig.tight_layout()
+    paths = _save(fig, out, "fig4", rows)
+    plt.close(fig)
+    return paths
+
+
+def write_figures(out: str, settings) -> dict[str, list[str]]:
+    """Every figure a reproduce folder's results allow, into ``out/figures``."""
+    from goalgebra import storage
+
+    figures = os.path.join(out, "figures")
+    os.makedirs(figures, exist_ok=True)
+    serial_dir = os.path.join(out, "serial")
+    made = {"fig3": plot_fig3(serial_dir, figures)}
+    difficulty = storage.read_jsonl(os.path.join(out, "difficulty.jsonl"))
+    if difficulty:
+        made["fig4"] = plot_fig4(difficulty, figures)
+    best = [os.path.join(serial_dir, s.name) for s in settings
+            if s.name.startswith("best-") and load_trials(os.path.join(serial_dir, s.name))]
+    if best:
+        path = os.path.join(figures, "zero_shot.png")
+        plot_serial(best, path)
+        made["zero_shot"] = [path]
+    baseline = os.path.join(out, "baseline")
+    if os.path.isdir(baseline) and load_trials(baseline):
+        from goalgebra.baseline import plot_fig3f
+
+        made["fig3f"] = plot_fig3f(out, figures)
+    return made

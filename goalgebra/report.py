@@ -83,7 +83,10 @@ def setting_of(folder: str) -> dict:
     """What a serial folder's trials were run with, in the table's terms."""
     config = storage.read_json(os.path.join(folder, "config.json"))
     translator, tune = config["translator"], config["finetune"]
-    return {"design": translator["design"], "init": translator["init"],
+    name = os.path.basename(os.path.normpath(folder))
+    design = name.split("-")[0] if name.split("-")[0] in ("best", "control") \
+        else translator["design"]
+    return {"design": design, "init": translator["init"],
             "feedback": tune["feedback"], "distractors": tune["num_distractors"]}
 
 
@@ -142,3 +145,92 @@ def headline_table(folders: list[str], csv_path: str | None = None) -> str:
                    [[r[k] for k in keys] + [*r["task2_ci"], *r["last_ci"],
                                             *TRANSFER[r["init"]]] for r in rows])
     return "\n".join(lines)
+
+
+# --- REPORT.md ------------------------------------------------------------------------------------
+
+
+def difficulty_by_type(difficulty: list[dict]) -> dict[str, dict[str, float]]:
+    """Mean first step translated right per object type, per design (unsolved runs count as
+    their step cap)."""
+    from goalgebra.algebra import TYPES, kind_of
+
+    out: dict[str, dict[str, float]] = {}
+    for design in sorted({r["design"] for r in difficulty}):
+        out[design] = {}
+        for type_ in TYPES:
+            runs = [r for r in difficulty if r["design"] == design
+                    and kind_of(r["task"])[1] == type_]
+            out[design][type_] = float(np.mean([r["max_steps"] if r["first_right"] is None
+                                                else r["first_right"] for r in runs]))
+    return out
+
+
+def _effects(rows: list[dict]) -> list[str]:
+    """Plain sentences on the effects the paper reports, from the measured rows."""
+    by = {(r["design"], r["init"], r["feedback"], r["distractors"]): r for r in rows}
+    lines = []
+    for (design, init, feedback, d), r in sorted(by.items()):
+        paper = TRANSFER[init]
+        for label, value, want in (("task 2", r["task2_reduction"], paper[0]),
+                                   ("the last task", r["last_reduction"], paper[1])):
+            if value != value:
+                lines.append(f"- {design}, {init}, {feedback}, {d} distractor(s): {label} "
+                             "reduction undefined (task 1 took 0 steps in every trial).")
+            elif value < want:
+                lines.append(f"- {design}, {init}, {feedback}, {d} distractor(s): {label} took "
+                             f"{_pct(value)} fewer steps than task 1, BELOW the paper's "
+                             f"{want:.0%}.")
+    for design, feedback, d in sorted({(k[0], k[2], k[3]) for k in by}):
+        pre, rand = by.get((design, "pretrained", feedback, d)), by.get((design, "random",
+                                                                          feedback, d))
+        if pre and rand and not pre["task2_reduction"] > rand["task2_reduction"]:
+            lines.append(f"- {design}, {feedback}, {d} distractor(s): pretraining does not "
+                         f"show the paper's effect on task 2 (pretrained "
+                         f"{_pct(pre['task2_reduction'])}, random "
+                         f"{_pct(rand['task2_reduction'])}).")
+    return lines or ["- Every measured reduction is at or above the paper's."]
+
+
+def write_report(out: str, settings, figures: dict[str, list[str]], config) -> str:
+    """``out/REPORT.md``: the headline table beside the paper's numbers, plain statements
+    where a result falls short of the paper's, and the figures."""
+    folders = [os.path.join(out, "serial", s.name) for s in settings]
+    from goalgebra.serial import load_trials
+
+    folders = [f for f in folders if load_trials(f)]
+    table = headline_table(folders, csv_path=os.path.join(out, "table.csv"))
+    rows = [transfer_row(f) for f in folders]
+    meta = storage.read_json(os.path.join(out, "metadata.json"))
+    lines = [f"# goalgebra reproduce --preset {config.preset}", "",
+             f"goalgebra {meta.get('goalgebra')} (commit {meta.get('git_commit')}), torch "
+             f"{meta.get('torch')}, {meta.get('cpus')} CPUs; started {meta.get('started')}.",
+             "", "## Tasks learned in series", "",
+             "Fewer training steps for task 2 and for the last task than for task 1 (mean over "
+             "trials; 95% percentile-bootstrap intervals over trials), beside the paper's "
+             "(T5-small, pretrained 86% / 98%, random 6% / 80%). `best` is the pointer "
+             "translator, `control` the paper's encoder-decoder on the paper's protocol"
+             + (" (shortened in this preset: see metadata.json)" if config.preset == "quick"
+                else "") + ".", "", table, "", "Where the measured result falls short of the "
+             "paper's, or an effect it reports does not appear:", "", *_effects(rows), ""]
+    rel = {k: [os.path.relpath(p, out) for p in v if p.endswith(".png")]
+           for k, v in figures.items()}
+    for key, title in (("fig3", "Fig. 3a-e: training steps per task position"),
+                       ("fig3f", "Fig. 3f: the non-compositional baseline"),
+                       ("zero_shot", "Zero-shot reading after each task (best design)"),
+                       ("fig4", "Fig. 4: translation difficulty, each task learned alone")):
+        for path in rel.get(key, []):
+            lines += [f"### {title}", "", f"![{title}]({path})", ""]
+    difficulty = storage.read_jsonl(os.path.join(out, "difficulty.jsonl"))
+    if difficulty:
+        for design, types in difficulty_by_type(difficulty).items():
+            hardest = [t for t, v in types.items() if v == max(types.values())]
+            verdict = ("box tasks are the hardest, as the paper found" if hardest == ["box"]
+                       else f"the hardest are {' and '.join(hardest)} tasks; the paper found "
+                       "box tasks hardest")
+            lines.append(f"- Difficulty, {design}: mean first step translated right, by type: "
+                         + ", ".join(f"{t} {v:.1f}" for t, v in types.items())
+                         + f"; {verdict}.")
+    path = os.path.join(out, "REPORT.md")
+    storage.write_atomic(path, "\n".join(lines) + "\n")
+    return path

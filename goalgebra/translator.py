@@ -33,6 +33,8 @@ from goalgebra.storage import CheckpointError
 TranslatorConfig = PointerConfig | Seq2SeqConfig
 DESIGNS: dict[str, type] = {**{read: PointerConfig for read in READS}, "seq2seq": Seq2SeqConfig}
 META = "translator.json"
+DEFAULT_TRANSLATOR = os.path.join("runs", "translator")
+"""Where ``finetune`` and ``reproduce`` leave the translator that ``follow`` uses by default."""
 
 
 def hf(call: Callable[[], Any], what: str) -> Any:

@@ -1,0 +1,292 @@
+"""The paper's experiments end to end: ``goalgebra reproduce``.
+
+    value functions (train-values, or a finished run found in OUT/values)
+      -> the grid: translator {pretrained, random} x feedback {env, logic} x distractors
+         {1, 4}, for the best design and the paper-faithful control, tasks learned in series
+      -> translation difficulty (each task learned alone, Fig. 4)
+      -> the non-compositional baseline (Fig. 3f), when the preset runs it
+      -> figures, the headline table, OUT/REPORT.md
+
+Every trial is an independent job (``goalgebra.executor``: both cores by default) appended to
+its setting's folder as it finishes, so an interrupted run resumes where it stopped and never
+counts a trial twice. Two presets: ``quick`` (the README's first command: the paper's effects
+with fewer trials, on the 2-core CPU in under 20 minutes) and ``paper`` (everything, 10
+trials, hours).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import subprocess
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from dataclasses import dataclass
+
+import numpy as np
+
+from goalgebra import storage
+from goalgebra.algebra import CONJUNCTIONS, mission_of
+from goalgebra.executor import run_jobs
+from goalgebra.finetune import FinetuneConfig, make_optimizer, solved, train_step
+from goalgebra.options import setting, validate
+from goalgebra.serial import PRESETS as SERIAL
+from goalgebra.serial import SerialConfig, add_trial, check_config, load_trials, trial_job
+from goalgebra.translator import TranslatorConfig, build_translator
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    preset: str = setting("quick", "settings preset", choices=("quick", "paper"))
+    trials: int = setting(3, "trials per setting of the best design", minimum=1)
+    control_trials: int = setting(2, "trials per setting of the paper-faithful control",
+                                  minimum=0)
+    inits: tuple = setting(("pretrained", "random"), "translator initialisations")
+    feedbacks: tuple = setting(("logic", "env"), "feedbacks")
+    distractors: tuple = setting((1,), "distractors per room (4 needs its own value functions)")
+    control_tasks: int = setting(6, "tasks in series for the control (18: all)", minimum=1)
+    control_max_steps: int = setting(60, "the control's step cap per task", minimum=1)
+    control_check_every: int = setting(20, "the control's steps between checks", minimum=1)
+    values: str = setting("learned", "env feedback on learned value functions (as the paper) "
+                                     "or exact ones", choices=("learned", "exact"))
+    value_steps: int = setting(300_000, "train-values env steps at most", minimum=1)
+    difficulty_trials: int = setting(2, "Fig. 4: trials per task learned alone", minimum=0)
+    difficulty_max_steps: int = setting(100, "Fig. 4: steps per task at most", minimum=1)
+    baseline_trials: int = setting(0, "Fig. 3f: trials of the non-compositional baseline",
+                                   minimum=0)
+    seed: int = setting(0, "random seed", minimum=0)
+
+    def __post_init__(self):
+        validate(self)
+
+
+PRESETS: dict[str, ReproduceConfig] = {
+    "quick": ReproduceConfig(),
+    "paper": ReproduceConfig(preset="paper", trials=10, control_trials=10,
+                             distractors=(1, 4), control_tasks=18, control_max_steps=300,
+                             control_check_every=100, difficulty_trials=10,
+                             difficulty_max_steps=300, baseline_trials=10),
+}
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One cell of the grid: its folder name, what its trials run, with which values."""
+
+    name: str
+    config: SerialConfig
+    values: str  # "exact", or "d{N}": the learned values of N distractors
+
+
+def grid(config: ReproduceConfig) -> list[Setting]:
+    """The grid's settings: the best design and (shortened in ``quick``) the paper's control,
+    for every initialisation, feedback and number of distractors."""
+    out = []
+    control = SERIAL["paper"]
+    control = dataclasses.replace(control, finetune=dataclasses.replace(
+        control.finetune, max_steps=config.control_max_steps,
+        check_every=config.control_check_every), tasks=config.control_tasks,
+        trials=config.control_trials)
+    for design, base, trials in (("best", SERIAL["best"], config.trials),
+                                 ("control", control, config.control_trials)):
+        if trials == 0:
+            continue
+        for d in config.distractors:
+            for feedback in config.feedbacks:
+                for init in config.inits:
+                    serial = dataclasses.replace(
+                        base, trials=trials, seed=config.seed,
+                        translator=dataclasses.replace(base.translator, init=init),
+                        finetune=dataclasses.replace(base.finetune, feedback=feedback,
+                                                     num_distractors=d))
+                    values = "exact" if feedback == "logic" or config.values == "exact" \
+                        else f"d{d}"
+                    out.append(Setting(f"{design}-{init}-{feedback}-d{d}", serial, values))
+    return out
+
+
+# --- value functions ---------------------------------------------------------------------------
+
+
+def ensure_values(out: str, distractors: int, config: ReproduceConfig,
+                  log: Callable[[str], None]) -> str:
+    """The folder of a finished train-values run for ``distractors``: reused if finished,
+    resumed if started, else trained (default preset, seed ``config.seed``)."""
+    from goalgebra.dqn import make_config
+    from goalgebra.dqn_run import load_run, train
+
+    folder = os.path.join(out, "values", f"d{distractors}-s{config.seed}")
+    if storage.has_version(folder) and load_run(folder).meta["finished"]:
+        log(f"values: reusing the finished run in {folder}")
+        return folder
+    log(f"values: training {distractors}-distractor value functions in {folder}")
+    start = time.perf_counter()
+    train(make_config(num_distractors=distractors, seed=config.seed,
+                      max_steps=config.value_steps), folder,
+          resume=storage.has_version(folder), progress=False, log=log)
+    log(f"values: done in {time.perf_counter() - start:.0f} s")
+    return folder
+
+
+# --- translation difficulty (Fig. 4) -------------------------------------------------------------
+
+
+def difficulty_job(translator: TranslatorConfig, tune: FinetuneConfig, task: str, trial: int,
+                   check_every: int, seed: int) -> dict:
+    """A fresh translator learns one task alone (logic feedback). Records the first step at
+    which its greedy translation is right (checked every step: a unit that discriminates) and
+    the step at which the protocol would call it solved (greedy right at a check, every
+    ``check_every`` steps)."""
+    import torch
+
+    from goalgebra.exact import ExactValues
+    from goalgebra.rollout import RoomBatch
+
+    k = CONJUNCTIONS.index(task)
+    torch.manual_seed(seed * 100_000 + k * 100 + trial)
+    tr = build_translator(translator)
+    optimizer = make_optimizer(tr, tune)
+    rng = np.random.default_rng(seed * 100_000 + k * 100 + trial)
+    gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
+    mission, values, rooms = mission_of(task), ExactValues(), RoomBatch(1)
+    first_right = protocol = None
+    for step in range(tune.max_steps + 1):
+        right = solved(tr, mission, task, values, rooms, tune, seed=step)[0]
+        if right and first_right is None:
+            first_right = step
+        if right and step % check_every == 0:
+            protocol = step
+            break
+        if step < tune.max_steps:
+            train_step(tr, optimizer, mission, task, values, tune, rng, gen, rooms)
+    return {"task": task, "trial": trial, "first_right": first_right, "protocol": protocol,
+            "max_steps": tune.max_steps, "check_every": check_every}
+
+
+def difficulty_jobs(config: ReproduceConfig) -> list[tuple[str, tuple]]:
+    """(design, job arguments) of every task learned alone, for both designs."""
+    jobs = []
+    for design in ("best", "paper"):
+        base = SERIAL[design]
+        check = base.finetune.check_every if design == "best" else config.control_check_every
+        tune = dataclasses.replace(base.finetune, feedback="logic", solved_by="equivalence",
+                                   check_episodes=0, max_steps=config.difficulty_max_steps)
+        for task in CONJUNCTIONS:
+            for t in range(config.difficulty_trials):
+                jobs.append((design, (base.translator, tune, task, t, check, config.seed)))
+    return jobs
+
+
+# --- the run ------------------------------------------------------------------------------------
+
+
+def metadata(config: ReproduceConfig) -> dict:
+    import torch
+    import transformers
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                cwd=os.path.dirname(__file__), timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    from importlib.metadata import version
+
+    return {"preset": dataclasses.asdict(config), "goalgebra": version("goalgebra"),
+            "git_commit": commit or None, "python": platform.python_version(),
+            "torch": torch.__version__, "transformers": transformers.__version__,
+            "machine": platform.platform(), "cpus": os.cpu_count(),
+            "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+
+class Progress:
+    """One line per finished job, with what is left and a time estimate."""
+
+    def __init__(self, total: int, workers: int, log: Callable[[str], None]):
+        self.total, self.done, self.workers, self.log = total, 0, workers, log
+        self.start = time.perf_counter()
+
+    def __call__(self, what: str) -> None:
+        self.done += 1
+        elapsed = time.perf_counter() - self.start
+        left = elapsed / self.done * (self.total - self.done)
+        self.log(f"[{self.done}/{self.total}] {what}; about {left / 60:.0f} min left")
+
+
+def reproduce(config: ReproduceConfig, out: str, executor: str = "process", workers: int = 2,
+              address: str | None = None, log: Callable[[str], None] = print) -> str:
+    """Run (or resume) everything in ``out``; returns the path of the report."""
+    with storage.locked(out):
+        storage.write_json(os.path.join(out, "metadata.json"), metadata(config))
+        settings = grid(config)
+        values = {f"d{d}": ensure_values(out, d, config, log) for d in config.distractors
+                  if config.values == "learned" and "env" in config.feedbacks}
+        values["exact"] = "exact"
+        _run_grid(settings, values, out, executor, workers, address, log)
+        _run_difficulty(config, out, executor, workers, address, log)
+        if config.baseline_trials:
+            from goalgebra.baseline import run_baseline_series
+
+            run_baseline_series(config, out, values, executor, workers, address, log)
+        from goalgebra.plots import write_figures
+        from goalgebra.report import write_report
+
+        figures = write_figures(out, settings)
+        report = write_report(out, settings, figures, config)
+        storage.write_json(os.path.join(out, "metadata.json"),
+                           {**metadata(config), "finished": time.strftime("%Y-%m-%d %H:%M:%S")})
+        return report
+
+
+def _run_grid(settings: list[Setting], values: dict, out: str, executor: str, workers: int,
+              address: str | None, log: Callable[[str], None]) -> None:
+    jobs, where = [], []
+    with ExitStack() as locks:
+        for s in settings:
+            folder = os.path.join(out, "serial", s.name)
+            locks.enter_context(storage.locked(folder))
+            check_config(s.config, folder)
+            storage.write_json(os.path.join(folder, "config.json"), dataclasses.asdict(s.config))
+            done = {r["trial"] for r in load_trials(folder)}
+            save_first = s.name.startswith("best-pretrained-logic")  # the translator follow uses
+            for i in range(s.config.trials):
+                if i not in done:
+                    save = os.path.join(folder, f"trial-{i}") if save_first and i == 0 else None
+                    jobs.append((s.config, i, values[s.values], save))
+                    where.append((s.name, folder, i))
+        progress = Progress(len(jobs), workers, log)
+        log(f"grid: {len(settings)} settings, {len(jobs)} trials to run")
+        for k, record in run_jobs(trial_job, jobs, executor, workers, address):
+            name, folder, i = where[k]
+            add_trial(folder, record)
+            progress(f"{name} trial {i}: steps {record['steps']}")
+    _leave_translator(out)
+
+
+def _leave_translator(out: str) -> None:
+    """Put the best pretrained translator (trial 0 after all 18 tasks) where ``follow`` looks
+    by default, unless one is there already."""
+    from goalgebra.translator import DEFAULT_TRANSLATOR, load_translator, save_translator
+
+    source = os.path.join(out, "serial", "best-pretrained-logic-d1", "trial-0")
+    if storage.has_version(source) and not storage.has_version(DEFAULT_TRANSLATOR):
+        translator, meta = load_translator(source)
+        save_translator(translator, DEFAULT_TRANSLATOR, meta.get("history", []))
+
+
+def _run_difficulty(config: ReproduceConfig, out: str, executor: str, workers: int,
+                    address: str | None, log: Callable[[str], None]) -> None:
+    if not config.difficulty_trials:
+        return
+    path = os.path.join(out, "difficulty.jsonl")
+    done = {(r["design"], r["task"], r["trial"]) for r in storage.read_jsonl(path)}
+    todo = [(d, job) for d, job in difficulty_jobs(config) if (d, job[2], job[3]) not in done]
+    progress = Progress(len(todo), workers, log)
+    log(f"difficulty: {len(todo)} runs of a task learned alone")
+    for k, result in run_jobs(difficulty_job, [job for _, job in todo], executor, workers,
+                              address):
+        design = todo[k][0]
+        storage.append_jsonl(path, {"design": design, **result})
+        progress(f"difficulty {design} '{mission_of(result['task'])}' trial {result['trial']}: "
+                 f"right at step {result['first_right']}")
