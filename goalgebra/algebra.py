@@ -10,6 +10,7 @@ and reads such missions back.
 from __future__ import annotations
 
 import itertools
+import re
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -43,6 +44,11 @@ def goal_name(g: int) -> str:
 
 class AlgebraError(ValueError):
     """Malformed expression or mission; the message says where."""
+
+
+def _quoted(text: str, limit: int = 40) -> str:
+    """A text for an error message: itself when short, else its first words and a count."""
+    return repr(text) if len(text) <= limit else f"{text[:limit]!r}... ({len(text):,} characters)"
 
 
 class UnsatisfiableTask(AlgebraError):
@@ -128,6 +134,12 @@ def _expected(error: lark.exceptions.UnexpectedInput) -> str:
     return f"; expected {' or '.join(names)}" if names else ""
 
 
+MAX_EXPRESSION_TOKENS = 200
+"""Longer expressions are refused: the parse tree is walked recursively (there are only 2^18
+goal sets; every one has an expression of a few dozen tokens, ``normal_form``)."""
+_TOKEN = re.compile(r"\(|\)|[A-Za-z0-9_]+|\S")
+
+
 @lru_cache(maxsize=4096)
 def parse(text: str) -> Expr:
     """Parse an expression such as ``pickup_red and not pickup_ball``.
@@ -138,6 +150,10 @@ def parse(text: str) -> Expr:
         raise AlgebraError(f"expression must be text, not {type(text).__name__}")
     if not text.strip():
         raise AlgebraError("empty expression")
+    count = len(_TOKEN.findall(text))
+    if count > MAX_EXPRESSION_TOKENS:
+        raise AlgebraError(f"expression too long ({count:,} tokens; at most "
+                           f"{MAX_EXPRESSION_TOKENS}): {_quoted(text)}")
     try:
         tree = _expression_parser.parse(text)
         return _ToExpr().transform(tree)
@@ -369,6 +385,9 @@ _MISSION_WORDS = frozenset(("pick", "up", "or", ",", "a", "an", "the", "object",
                             "not", "neither", "nor") + COLORS + TYPES)
 
 
+MAX_MISSION_WORDS = 100  # the longest mission describe() words has 23
+
+
 def parse_mission(text: str) -> Expr:
     """Read a mission worded as ``describe`` words them back into an expression."""
     if not isinstance(text, str) or not text.strip():
@@ -376,12 +395,19 @@ def parse_mission(text: str) -> Expr:
     lowered = text.lower().replace(",", " , ")
     unknown = [w for w in lowered.split() if w not in _MISSION_WORDS]
     if unknown:
-        raise AlgebraError(f"unknown word {unknown[0]!r} in mission {text!r}")
+        raise AlgebraError(f"unknown word {unknown[0][:40]!r} in mission {_quoted(text)}")
+    if len(lowered.split()) > MAX_MISSION_WORDS:
+        raise AlgebraError(f"mission too long ({len(lowered.split()):,} words; at most "
+                           f"{MAX_MISSION_WORDS}): {_quoted(text)}")
     try:
         tree = _mission_parser.parse(lowered)
+    except lark.exceptions.UnexpectedEOF:
+        raise AlgebraError(f"mission {_quoted(text)} ends too early") from None
     except lark.exceptions.UnexpectedInput as error:
-        raise AlgebraError(f"cannot read mission {text!r} near column "
-                           f"{getattr(error, 'column', '?')}") from None
+        column = getattr(error, "column", -1)
+        where = f" near column {column}" if isinstance(column, int) and column > 0 else \
+            " (it ends too early)"
+        raise AlgebraError(f"cannot read mission {_quoted(text)}{where}") from None
     result = []
     for phrase in tree.children:
         colors, types, excluded = list(COLORS), list(TYPES), []
@@ -397,7 +423,7 @@ def parse_mission(text: str) -> Expr:
                 excluded = words
         colors = [c for c in colors if c not in excluded]
         if not colors:
-            raise UnsatisfiableTask(f"mission {text!r} excludes every colour it names")
+            raise UnsatisfiableTask(f"mission {_quoted(text)} excludes every colour it names")
         result.append(Phrase(tuple(c for c in COLORS if c in colors),
                              tuple(t for t in TYPES if t in types)).expr())
     return disjunction(*result)

@@ -387,6 +387,26 @@ def cmd_reproduce(args) -> None:
     print(f"report in {report}; figures in {os.path.join(args.out, 'figures')}")
 
 
+def cmd_baseline(args) -> None:
+    from goalgebra.baseline import PRESETS, BaselineConfig, run_baseline
+    from goalgebra.options import overrides
+    from goalgebra.serial import summarize
+
+    config = BaselineConfig(**{**PRESETS[args.preset], **overrides(args, BaselineConfig),
+                               "preset": args.preset})
+    if config.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: no CUDA device is available here")
+    records = run_baseline(config, args.out, _quiet(args), args.executor,
+                           args.workers if args.executor != "inline" else 1, args.address)
+    summary = summarize(records)
+    print(json.dumps({k: summary[k] for k in ("trials", "mean_steps_per_task", "unsolved",
+                                              "zero_shot_final")}))
+    print(f"trials, results.csv and config in {args.out}")
+
+
 def cmd_plot(args) -> None:
     from goalgebra.plots import plot_serial
 
@@ -441,6 +461,22 @@ def _reproduce_parser(sub) -> None:
                    help="folder for everything (default: runs/reproduce)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(command_fn=cmd_reproduce)
+
+
+def _baseline_parser(sub) -> None:
+    from goalgebra.baseline import BaselineConfig
+    from goalgebra.options import add_options
+
+    p = sub.add_parser("baseline", help="the non-compositional baseline (a mission-conditioned "
+                       "DQN) learning the 18 tasks in series")
+    p.add_argument("--preset", default="default", choices=["default", "paper"],
+                   help="default: the symbolic room on a CPU; paper: 84 x 84 RGB and the "
+                        "Nature-CNN trunk, for a GPU (default: default)")
+    add_options(p, BaselineConfig, skip=("preset",))
+    _executor_options(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the trials")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(command_fn=cmd_baseline)
 
 
 def _finetune_parser(sub) -> None:
@@ -524,6 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _reproduce_parser(sub)
     _finetune_parser(sub)
+    _baseline_parser(sub)
     _serial_parser(sub)
     p = sub.add_parser("plot", help="figures of serial runs: zero-shot and steps per task")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="serial run folders")

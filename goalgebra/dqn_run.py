@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 
 from goalgebra import storage
 from goalgebra.algebra import CONJUNCTIONS, EXTENDED, NUM_GOALS, PRIMITIVES, VALUE_FUNCTIONS
@@ -101,13 +102,9 @@ class Run:
     def save(self, finished: bool) -> None:
         weights, optim = {}, {}
         for j, x in enumerate(self.learners):
-            weights.update({f"{j}.net.{k}": v.detach().cpu().contiguous()
-                            for k, v in x.net.state_dict().items()})
-            weights.update({f"{j}.target.{k}": v.detach().cpu().contiguous()
-                            for k, v in x.target.state_dict().items()})
-            for i, state in x.optimizer.state_dict()["state"].items():
-                optim.update({f"{j}.{i}.{k}": torch.as_tensor(v).clone()
-                              for k, v in state.items()})
+            weights.update({**storage.module_tensors(x.net, f"{j}.net"),
+                            **storage.module_tensors(x.target, f"{j}.target")})
+            optim.update(storage.optimizer_tensors(x.optimizer, f"{j}"))
         meta = {"config": dataclasses.asdict(self.config), "finished": finished,
                 "learners": [{k: getattr(x, k) for k in LEARNER_COUNTERS} for x in self.learners],
                 "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state().tolist(),
@@ -167,7 +164,8 @@ def load_run(run_dir: str, with_training_state: bool = False) -> Run:
                 run.experience.restore(meta["experience"])
     except CheckpointError:
         raise
-    except Exception as error:  # whatever a forged checkpoint makes the loaders raise
+    except (SafetensorError, RuntimeError, KeyError, ValueError, IndexError, TypeError,
+            OSError) as error:  # what a forged checkpoint makes the loaders raise
         raise CheckpointError(f"{run_dir} holds a checkpoint that does not load: "
                               f"{storage.first_line(error)}") from None
     return run
@@ -178,30 +176,22 @@ def _load_weights(run: Run, version, with_training_state: bool) -> None:
     from safetensors.torch import load_file
 
     weights = load_file(storage.verified(version, "model.safetensors"))
-    bad = next((k for k, v in weights.items() if not torch.isfinite(v).all()), None)
-    if bad is not None:
-        raise CheckpointError(f"{version[0]}/model.safetensors holds non-finite weights ({bad})")
     info = version[1]["meta"]["learners"]
     if len(info) != len(run.learners):
         raise ValueError(f"{len(info)} learners recorded, the config makes {len(run.learners)}")
     for j, x in enumerate(run.learners):
         for part in ("net", "target"):
-            prefix = f"{j}.{part}."
-            getattr(x, part).load_state_dict({k[len(prefix):]: v for k, v in weights.items()
-                                              if k.startswith(prefix)})
+            try:
+                storage.load_module(getattr(x, part), weights, f"{j}.{part}")
+            except CheckpointError as error:
+                raise CheckpointError(f"{version[0]}/model.safetensors holds {error}") from None
         for k in LEARNER_COUNTERS[1:]:
             setattr(x, k, type(getattr(x, k))(info[j][k]))
     if not with_training_state:
         return
     optim = load_file(storage.verified(version, "optimizer.safetensors"))
     for j, x in enumerate(run.learners):
-        sd = x.optimizer.state_dict()
-        state: dict[int, dict] = {}
-        for key, value in optim.items():
-            if key.startswith(f"{j}."):
-                i, k = key[len(f"{j}."):].split(".", 1)
-                state.setdefault(int(i), {})[k] = value
-        x.optimizer.load_state_dict({**sd, "state": state})
+        storage.load_optimizer(x.optimizer, optim, f"{j}")
     if "replay.safetensors" in version[1]["files"]:
         arrays = load_numpy(storage.verified(version, "replay.safetensors"))
         run.replay = Replay(run.config.buffer_size, run.config.obs_shape())

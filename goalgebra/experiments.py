@@ -46,16 +46,19 @@ class ReproduceConfig:
     inits: tuple = setting(("pretrained", "random"), "translator initialisations")
     feedbacks: tuple = setting(("logic", "env"), "feedbacks")
     distractors: tuple = setting((1,), "distractors per room (4 needs its own value functions)")
-    control_tasks: int = setting(6, "tasks in series for the control (18: all)", minimum=1)
+    control_tasks: int = setting(5, "tasks in series for the control (18: all)", minimum=1)
     control_max_steps: int = setting(60, "the control's step cap per task", minimum=1)
     control_check_every: int = setting(20, "the control's steps between checks", minimum=1)
     values: str = setting("learned", "env feedback on learned value functions (as the paper) "
                                      "or exact ones", choices=("learned", "exact"))
     value_steps: int = setting(300_000, "train-values env steps at most", minimum=1)
     difficulty_trials: int = setting(2, "Fig. 4: trials per task learned alone", minimum=0)
-    difficulty_max_steps: int = setting(100, "Fig. 4: steps per task at most", minimum=1)
-    baseline_trials: int = setting(0, "Fig. 3f: trials of the non-compositional baseline",
+    difficulty_max_steps: int = setting(60, "Fig. 4: steps per task at most", minimum=1)
+    baseline_trials: int = setting(1, "Fig. 3f: trials of the non-compositional baseline",
                                    minimum=0)
+    baseline_tasks: int = setting(6, "Fig. 3f: tasks in series for the baseline", minimum=1)
+    baseline_max_steps: int = setting(5_000, "Fig. 3f: the baseline's step cap per task (the "
+                                             "paper's: 20,000)", minimum=1)
     seed: int = setting(0, "random seed", minimum=0)
 
     def __post_init__(self):
@@ -67,7 +70,8 @@ PRESETS: dict[str, ReproduceConfig] = {
     "paper": ReproduceConfig(preset="paper", trials=10, control_trials=10,
                              distractors=(1, 4), control_tasks=18, control_max_steps=300,
                              control_check_every=100, difficulty_trials=10,
-                             difficulty_max_steps=300, baseline_trials=10),
+                             difficulty_max_steps=300, baseline_trials=10, baseline_tasks=18,
+                             baseline_max_steps=20_000),
 }
 
 
@@ -228,7 +232,7 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         if config.baseline_trials:
             from goalgebra.baseline import run_baseline_series
 
-            run_baseline_series(config, out, values, executor, workers, address, log)
+            run_baseline_series(config, out, executor, workers, address, log)
         from goalgebra.plots import write_figures
         from goalgebra.report import write_report
 

@@ -82,6 +82,9 @@ def reduction_interval(first: np.ndarray, later: np.ndarray, seed: int = 0
 def setting_of(folder: str) -> dict:
     """What a serial folder's trials were run with, in the table's terms."""
     config = storage.read_json(os.path.join(folder, "config.json"))
+    if "baseline" in config:  # the non-compositional baseline: env rewards, no pretraining
+        return {"design": "baseline", "init": "random", "feedback": "env",
+                "distractors": config["baseline"]["num_distractors"]}
     translator, tune = config["translator"], config["finetune"]
     name = os.path.basename(os.path.normpath(folder))
     design = name.split("-")[0] if name.split("-")[0] in ("best", "control") \
@@ -131,11 +134,14 @@ def headline_table(folders: list[str], csv_path: str | None = None) -> str:
              "last task: fewer steps [95% CI] | paper | later tasks solved at 0 | tasks at "
              "the cap |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        paper = TRANSFER[r["init"]]
+        paper = [f"{x:.0%}" for x in TRANSFER[r["init"]]] if r["design"] != "baseline" \
+            else ["at the cap", "at the cap"]  # the paper: learns a few tasks, then the cap
         name = f"{r['design']}, {r['init']}, {r['feedback']}, {r['distractors']} dist."
+        if r["design"] == "baseline":
+            name = f"baseline (no algebra), {r['feedback']}, {r['distractors']} dist."
         lines.append(f"| {name} | {r['trials']} | {r['task1_steps']:.1f} | "
-                     f"{_with_ci(r['task2_reduction'], r['task2_ci'])} | {paper[0]:.0%} | "
-                     f"{_with_ci(r['last_reduction'], r['last_ci'])} | {paper[1]:.0%} | "
+                     f"{_with_ci(r['task2_reduction'], r['task2_ci'])} | {paper[0]} | "
+                     f"{_with_ci(r['last_reduction'], r['last_ci'])} | {paper[1]} | "
                      f"{_pct(r['solved_at_zero_later'])} | {_pct(r['capped'])} |")
     if csv_path:
         keys = ["folder", "design", "init", "feedback", "distractors", "trials", "task1_steps",
@@ -171,6 +177,10 @@ def _effects(rows: list[dict]) -> list[str]:
     by = {(r["design"], r["init"], r["feedback"], r["distractors"]): r for r in rows}
     lines = []
     for (design, init, feedback, d), r in sorted(by.items()):
+        if design == "baseline":
+            lines.append(f"- the baseline: {_pct(r['capped'])} of its tasks hit the step cap "
+                         "(the paper: it learns the first few tasks, then stays at the cap).")
+            continue
         paper = TRANSFER[init]
         for label, value, want in (("task 2", r["task2_reduction"], paper[0]),
                                    ("the last task", r["last_reduction"], paper[1])):
@@ -178,9 +188,9 @@ def _effects(rows: list[dict]) -> list[str]:
                 lines.append(f"- {design}, {init}, {feedback}, {d} distractor(s): {label} "
                              "reduction undefined (task 1 took 0 steps in every trial).")
             elif value < want:
+                change = f"{_pct(value)} fewer" if value >= 0 else f"{_pct(-value)} more"
                 lines.append(f"- {design}, {init}, {feedback}, {d} distractor(s): {label} took "
-                             f"{_pct(value)} fewer steps than task 1, BELOW the paper's "
-                             f"{want:.0%}.")
+                             f"{change} steps than task 1, BELOW the paper's {want:.0%} fewer.")
     for design, feedback, d in sorted({(k[0], k[2], k[3]) for k in by}):
         pre, rand = by.get((design, "pretrained", feedback, d)), by.get((design, "random",
                                                                           feedback, d))
@@ -198,7 +208,8 @@ def write_report(out: str, settings, figures: dict[str, list[str]], config) -> s
     folders = [os.path.join(out, "serial", s.name) for s in settings]
     from goalgebra.serial import load_trials
 
-    folders = [f for f in folders if load_trials(f)]
+    folders = [f for f in folders + [os.path.join(out, "baseline")]
+               if os.path.isdir(f) and load_trials(f)]
     table = headline_table(folders, csv_path=os.path.join(out, "table.csv"))
     rows = [transfer_row(f) for f in folders]
     meta = storage.read_json(os.path.join(out, "metadata.json"))
@@ -226,8 +237,9 @@ def write_report(out: str, settings, figures: dict[str, list[str]], config) -> s
         for design, types in difficulty_by_type(difficulty).items():
             hardest = [t for t, v in types.items() if v == max(types.values())]
             verdict = ("box tasks are the hardest, as the paper found" if hardest == ["box"]
-                       else f"the hardest are {' and '.join(hardest)} tasks; the paper found "
-                       "box tasks hardest")
+                       else "no type is harder than another" if len(hardest) == len(types)
+                       else f"the hardest are {' and '.join(hardest)} tasks, where the paper "
+                       "found box tasks hardest")
             lines.append(f"- Difficulty, {design}: mean first step translated right, by type: "
                          + ", ".join(f"{t} {v:.1f}" for t, v in types.items())
                          + f"; {verdict}.")

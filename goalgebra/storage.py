@@ -89,6 +89,8 @@ def new_version(folder: str, meta: dict) -> Iterator[str]:
         _fsync_dir(folder)
     except BaseException as error:
         shutil.rmtree(tmp, ignore_errors=True)
+        if not os.listdir(folder):  # a first save that failed leaves no empty folder behind
+            os.rmdir(folder)
         if isinstance(error, OSError) or type(error).__name__ == "SafetensorError":
             raise CheckpointError(f"cannot write a checkpoint in {folder}: "
                                   f"{getattr(error, 'strerror', None) or first_line(error)}"
@@ -262,3 +264,41 @@ def locked(folder: str) -> Iterator[None]:
         yield
     finally:
         lock.release()
+
+
+# --- torch state as flat tensors (for safetensors) ------------------------------------------------
+
+
+def optimizer_tensors(optimizer, prefix: str) -> dict:
+    """An optimizer's per-parameter state as ``{prefix.param.key: tensor}``."""
+    import torch
+
+    return {f"{prefix}.{i}.{k}": torch.as_tensor(v).clone()
+            for i, state in optimizer.state_dict()["state"].items() for k, v in state.items()}
+
+
+def load_optimizer(optimizer, tensors: dict, prefix: str) -> None:
+    """The inverse of ``optimizer_tensors`` (the hyperparameters stay as constructed)."""
+    state: dict[int, dict] = {}
+    for key, value in tensors.items():
+        if key.startswith(prefix + "."):
+            i, k = key[len(prefix) + 1:].split(".", 1)
+            state.setdefault(int(i), {})[k] = value
+    optimizer.load_state_dict({**optimizer.state_dict(), "state": state})
+
+
+def module_tensors(module, prefix: str) -> dict:
+    return {f"{prefix}.{k}": v.detach().cpu().contiguous()
+            for k, v in module.state_dict().items()}
+
+
+def load_module(module, tensors: dict, prefix: str) -> None:
+    """A module's weights from ``module_tensors``'s; CheckpointError for non-finite ones."""
+    import torch
+
+    weights = {k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
+    bad = next((k for k, v in weights.items() if v.is_floating_point()
+                and not torch.isfinite(v).all()), None)
+    if bad is not None:
+        raise CheckpointError(f"non-finite weights ({prefix}.{bad})")
+    module.load_state_dict(weights)

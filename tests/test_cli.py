@@ -77,3 +77,18 @@ def test_fuzz_cli_parse_never_crashes(text):
     assert code in (0, 2)
     if code == 2:
         assert len(err.getvalue().strip().splitlines()) == 1
+
+
+def test_every_option_of_every_command_has_help_text():
+    import argparse
+
+    from goalgebra.cli import build_parser
+
+    parser = build_parser()
+    assert "compos" in parser.description  # the top-level help says what the command does
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    missing = [f"{name} {action.option_strings or action.dest}"
+               for name, sub in commands.choices.items() for action in sub._actions
+               if not isinstance(action, argparse._HelpAction) and not action.help]
+    assert not missing, missing
+    assert all(action.help for action in commands._choices_actions)

@@ -100,3 +100,28 @@ def test_serial_refuses_a_folder_of_another_configuration_and_bad_options(tmp_pa
                    "at least 1")
     one_line_error(cli("serial", "--tasks", "19", "--out", str(tmp_path / "new")),
                    "at most 18")
+
+
+def test_a_killed_serial_run_keeps_its_finished_trials_and_reruns_the_interrupted_one(
+        tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    out = str(tmp_path / "run")
+    args = [sys.executable, "-u", "-m", "goalgebra.cli", "serial", "--trials", "2", "--tasks",
+            "2", "--executor", "inline", "--out", out]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+    for line in proc.stdout:
+        if line.startswith("trial 1 task  1"):  # trial 0 is saved, trial 1 half done
+            proc.send_signal(signal.SIGKILL)
+            break
+    proc.wait(timeout=300)
+    assert proc.returncode == -9
+    first = (tmp_path / "run" / "trials.jsonl").read_text()
+    assert len(first.splitlines()) == 1
+    result = cli("serial", "--trials", "2", "--tasks", "2", "--executor", "inline", "--out", out)
+    assert result.returncode == 0, result.stderr
+    assert "trial 0 task" not in result.stdout and "trial 1 task  1" in result.stdout
+    lines = (tmp_path / "run" / "trials.jsonl").read_text().splitlines()
+    assert lines[0] == first.strip() and len(lines) == 2

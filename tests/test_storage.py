@@ -54,6 +54,10 @@ def test_a_full_disk_is_one_line_and_leaves_nothing_half_written(tmp_path):
     assert result.returncode == 2, result.stderr
     assert "cannot write a checkpoint" in result.stdout and "File too large" in result.stdout
     assert sorted(os.listdir(folder)) == ["ckpt-000001"]
+    fresh = str(tmp_path / "first")  # a first save that fails leaves no empty folder
+    result = subprocess.run(["bash", "-c", f'ulimit -f 1000; "{sys.executable}" -c "$0" "$1"',
+                             script, fresh], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and not os.path.exists(fresh)
 
 
 def test_a_modified_file_is_refused(tmp_path):

@@ -1,0 +1,47 @@
+"""goalgebra reproduce: its presets, its grid, and the whole path on a tiny budget."""
+
+import dataclasses
+import os
+
+from goalgebra.experiments import PRESETS, ReproduceConfig, grid, reproduce
+from goalgebra.serial import load_trials
+
+
+def test_the_presets_hold_the_documented_settings():
+    quick, paper = PRESETS["quick"], PRESETS["paper"]
+    assert quick == ReproduceConfig()
+    assert (paper.trials, paper.control_trials, paper.distractors) == (10, 10, (1, 4))
+    assert (paper.control_tasks, paper.control_check_every) == (18, 100)
+    assert (paper.baseline_trials, paper.baseline_tasks, paper.baseline_max_steps) == \
+        (10, 18, 20_000)
+    settings = grid(paper)
+    assert len(settings) == 2 * 2 * 2 * 2  # design x init x feedback x distractors
+    by_name = {s.name: s for s in settings}
+    assert by_name["best-pretrained-env-d4"].values == "d4"  # env feedback: learned values
+    assert by_name["control-random-logic-d1"].values == "exact"  # logic needs none
+    control = by_name["control-pretrained-env-d1"].config
+    assert control.translator.design == "seq2seq" and control.finetune.check_every == 100
+    assert control.finetune.check_episodes == 100 and control.finetune.solved_successes == 95
+    assert by_name["best-random-logic-d4"].config.finetune.num_distractors == 4
+
+
+def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
+    config = ReproduceConfig(trials=1, control_trials=1, control_tasks=2, control_max_steps=2,
+                             control_check_every=1, inits=("pretrained",),
+                             feedbacks=("logic",), values="exact", difficulty_trials=1,
+                             difficulty_max_steps=2, baseline_trials=1, baseline_tasks=1,
+                             baseline_max_steps=40)
+    config = dataclasses.replace(config, trials=1)
+    out = str(tmp_path / "out")
+    lines = []
+    report = reproduce(config, out, executor="inline", log=lines.append)
+    text = open(report).read()
+    assert "| best, pretrained, logic, 1 dist. | 1 | 5.0 | 100% | 86% |" in text
+    assert "baseline (no algebra)" in text and "fig3.png" in text and "fig4.png" in text
+    for name in ("fig3.png", "fig3.pdf", "fig3.csv", "fig4.png", "fig3f.png"):
+        assert os.path.getsize(os.path.join(out, "figures", name)) > 0
+    assert len(load_trials(os.path.join(out, "serial", "best-pretrained-logic-d1"))) == 1
+    again = []
+    reproduce(config, out, executor="inline", log=again.append)  # everything is done
+    assert "grid: 2 settings, 0 trials to run" in again
+    assert "difficulty: 0 runs of a task learned alone" in again
