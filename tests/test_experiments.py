@@ -2,6 +2,7 @@
 
 import dataclasses
 import os
+from pathlib import Path
 
 from goalgebra.experiments import PRESETS, ReproduceConfig, grid, reproduce
 from goalgebra.serial import load_trials
@@ -35,7 +36,7 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     out = str(tmp_path / "out")
     lines = []
     report = reproduce(config, out, executor="inline", log=lines.append)
-    text = open(report).read()
+    text = Path(report).read_text()
     assert "| best, pretrained, logic, 1 dist. | 1 | 5.0 | 100% | 86% |" in text
     assert "baseline (no algebra)" in text and "fig3.png" in text and "fig4.png" in text
     for name in ("fig3.png", "fig3.pdf", "fig3.csv", "fig4.png", "fig3f.png"):
