@@ -387,6 +387,24 @@ def trial_job(config: BaselineConfig, index: int, folder: str) -> dict:
     return trial(config, index, folder, log=lambda _: None)
 
 
+def todo(config: BaselineConfig, out: str) -> list[int]:
+    """The trials of ``out`` still to run; refuses a folder of another configuration. The
+    caller holds ``out``'s lock."""
+    from goalgebra.serial import load_trials
+
+    path = os.path.join(out, "config.json")
+
+    def setting(data: dict) -> dict:
+        return {k: v for k, v in data.items() if k != "trials"}
+    if os.path.exists(path) and load_trials(out) and \
+            setting(storage.read_json(path).get("baseline", {})) != \
+            setting(dataclasses.asdict(config)):
+        raise ValueError(f"{out} holds trials of another configuration; choose another --out")
+    storage.write_json(path, {"baseline": dataclasses.asdict(config)})
+    done = {r["trial"] for r in load_trials(out)}
+    return [i for i in range(config.trials) if i not in done]
+
+
 def run_baseline(config: BaselineConfig, out: str, log: Callable[[str], None] = print,
                  executor: str = "inline", workers: int = 1,
                  address: str | None = None) -> list[dict]:
@@ -396,24 +414,15 @@ def run_baseline(config: BaselineConfig, out: str, log: Callable[[str], None] = 
     from goalgebra.serial import add_trial, load_trials
 
     with storage.locked(out):
-        path = os.path.join(out, "config.json")
-        if os.path.exists(path) and load_trials(out):
-            old = storage.read_json(path)
-            if {k: v for k, v in old.get("baseline", {}).items() if k != "trials"} != \
-                    {k: v for k, v in dataclasses.asdict(config).items() if k != "trials"}:
-                raise ValueError(f"{out} holds trials of another configuration; choose "
-                                 "another --out")
-        storage.write_json(path, {"baseline": dataclasses.asdict(config)})
-        done = {r["trial"] for r in load_trials(out)}
-        todo = [i for i in range(config.trials) if i not in done]
+        indices = todo(config, out)
         if executor == "inline":
-            for i in todo:
+            for i in indices:
                 add_trial(out, trial(config, i, out, log))
         else:
-            for k, record in run_jobs(trial_job, [(config, i, out) for i in todo], executor,
-                                      workers, address):
+            for k, record in run_jobs(trial_job, [(config, i, out) for i in indices],
+                                      executor, workers, address):
                 add_trial(out, record)
-                log(f"baseline trial {todo[k]} done: steps {record['steps']}")
+                log(f"baseline trial {indices[k]} done: steps {record['steps']}")
         return load_trials(out)
 
 
@@ -457,13 +466,3 @@ def plot_fig3f(out: str, figures: str) -> list[str]:
     paths = _save(fig, figures, "fig3f", rows)
     plt.close(fig)
     return paths
-
-
-def run_baseline_series(config, out: str, executor: str, workers: int, address: str | None,
-                        log: Callable[[str], None]) -> list[dict]:
-    """The baseline's trials for ``goalgebra reproduce`` (its ``baseline_*`` settings)."""
-    baseline = BaselineConfig(trials=config.baseline_trials, tasks=config.baseline_tasks,
-                              max_steps=config.baseline_max_steps, seed=config.seed)
-    log(f"baseline: {baseline.trials} trials of {baseline.tasks} tasks, "
-        f"{baseline.max_steps:,} steps a task at most")
-    return run_baseline(baseline, os.path.join(out, "baseline"), log, executor, workers, address)

@@ -52,12 +52,12 @@ class ReproduceConfig:
     values: str = setting("learned", "env feedback on learned value functions (as the paper) "
                                      "or exact ones", choices=("learned", "exact"))
     value_steps: int = setting(300_000, "train-values env steps at most", minimum=1)
-    difficulty_trials: int = setting(2, "Fig. 4: trials per task learned alone", minimum=0)
+    difficulty_trials: int = setting(1, "Fig. 4: trials per task learned alone", minimum=0)
     difficulty_max_steps: int = setting(60, "Fig. 4: steps per task at most", minimum=1)
     baseline_trials: int = setting(1, "Fig. 3f: trials of the non-compositional baseline",
                                    minimum=0)
-    baseline_tasks: int = setting(6, "Fig. 3f: tasks in series for the baseline", minimum=1)
-    baseline_max_steps: int = setting(5_000, "Fig. 3f: the baseline's step cap per task (the "
+    baseline_tasks: int = setting(4, "Fig. 3f: tasks in series for the baseline", minimum=1)
+    baseline_max_steps: int = setting(4_000, "Fig. 3f: the baseline's step cap per task (the "
                                              "paper's: 20,000)", minimum=1)
     seed: int = setting(0, "random seed", minimum=0)
 
@@ -205,7 +205,8 @@ def metadata(config: ReproduceConfig) -> dict:
 
 
 class Progress:
-    """One line per finished job, with what is left and a time estimate."""
+    """One line per finished job, with what is left and a time estimate (rough: jobs differ
+    in length)."""
 
     def __init__(self, total: int, workers: int, log: Callable[[str], None]):
         self.total, self.done, self.workers, self.log = total, 0, workers, log
@@ -221,18 +222,23 @@ class Progress:
 def reproduce(config: ReproduceConfig, out: str, executor: str = "process", workers: int = 2,
               address: str | None = None, log: Callable[[str], None] = print) -> str:
     """Run (or resume) everything in ``out``; returns the path of the report."""
-    with storage.locked(out):
+    with storage.locked(out), ExitStack() as locks:
         storage.write_json(os.path.join(out, "metadata.json"), metadata(config))
         settings = grid(config)
         values = {f"d{d}": ensure_values(out, d, config, log) for d in config.distractors
                   if config.values == "learned" and "env" in config.feedbacks}
         values["exact"] = "exact"
-        _run_grid(settings, values, out, executor, workers, address, log)
-        _run_difficulty(config, out, executor, workers, address, log)
-        if config.baseline_trials:
-            from goalgebra.baseline import run_baseline_series
-
-            run_baseline_series(config, out, executor, workers, address, log)
+        jobs = _grid_jobs(settings, values, out, locks) + _difficulty_jobs(config, out) \
+            + _baseline_jobs(config, out, locks)
+        jobs.sort(key=lambda job: job.cost, reverse=True)  # the longest first: no idle tail
+        log(f"{len(jobs)} jobs to run: " + ", ".join(
+            f"{sum(j.kind == k for j in jobs)} {k}" for k in ("serial", "baseline",
+                                                            "difficulty")))
+        progress = Progress(len(jobs), workers, log)
+        for k, result in run_jobs(run_job, [(j.kind, j.args) for j in jobs], executor,
+                                  workers, address):
+            progress(jobs[k].done(result))
+        _leave_translator(out)
         from goalgebra.plots import write_figures
         from goalgebra.report import write_report
 
@@ -243,29 +249,84 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         return report
 
 
-def _run_grid(settings: list[Setting], values: dict, out: str, executor: str, workers: int,
-              address: str | None, log: Callable[[str], None]) -> None:
-    jobs, where = [], []
-    with ExitStack() as locks:
-        for s in settings:
-            folder = os.path.join(out, "serial", s.name)
-            locks.enter_context(storage.locked(folder))
-            check_config(s.config, folder)
-            storage.write_json(os.path.join(folder, "config.json"), dataclasses.asdict(s.config))
-            done = {r["trial"] for r in load_trials(folder)}
-            save_first = s.name.startswith("best-pretrained-logic")  # the translator follow uses
-            for i in range(s.config.trials):
-                if i not in done:
-                    save = os.path.join(folder, f"trial-{i}") if save_first and i == 0 else None
-                    jobs.append((s.config, i, values[s.values], save))
-                    where.append((s.name, folder, i))
-        progress = Progress(len(jobs), workers, log)
-        log(f"grid: {len(settings)} settings, {len(jobs)} trials to run")
-        for k, record in run_jobs(trial_job, jobs, executor, workers, address):
-            name, folder, i = where[k]
-            add_trial(folder, record)
-            progress(f"{name} trial {i}: steps {record['steps']}")
-    _leave_translator(out)
+@dataclass
+class Job:
+    """One independent job of the run, and how to file its result."""
+
+    kind: str  # serial | difficulty | baseline
+    args: tuple
+    cost: float  # a rough relative duration, to start the longest first
+    done: Callable[[dict], str]  # files the result, returns a progress line
+
+
+def run_job(kind: str, args: tuple) -> dict:
+    """The job function every executor runs (it must be importable by worker processes)."""
+    if kind == "serial":
+        return trial_job(*args)
+    if kind == "difficulty":
+        return difficulty_job(*args)
+    from goalgebra.baseline import trial_job as baseline_trial
+
+    return baseline_trial(*args)
+
+
+def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack) -> list[Job]:
+    jobs = []
+    for s in settings:
+        folder = os.path.join(out, "serial", s.name)
+        locks.enter_context(storage.locked(folder))
+        check_config(s.config, folder)
+        storage.write_json(os.path.join(folder, "config.json"), dataclasses.asdict(s.config))
+        done = {r["trial"] for r in load_trials(folder)}
+        save_first = s.name.startswith("best-pretrained-logic")  # the translator follow uses
+        cost = s.config.tasks * (s.config.finetune.max_steps if s.name.startswith("control")
+                                 else 5) * (2 if s.config.finetune.feedback == "env" else 1)
+        for i in range(s.config.trials):
+            if i in done:
+                continue
+            save = os.path.join(folder, f"trial-{i}") if save_first and i == 0 else None
+
+            def filed(record, folder=folder, name=s.name, i=i):
+                add_trial(folder, record)
+                return f"{name} trial {i}: steps {record['steps']}"
+            jobs.append(Job("serial", (s.config, i, values[s.values], save), cost, filed))
+    return jobs
+
+
+def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
+    if not config.difficulty_trials:
+        return []
+    path = os.path.join(out, "difficulty.jsonl")
+    done = {(r["design"], r["task"], r["trial"]) for r in storage.read_jsonl(path)}
+    jobs = []
+    for design, args in difficulty_jobs(config):
+        if (design, args[2], args[3]) in done:
+            continue
+
+        def filed(result, design=design):
+            storage.append_jsonl(path, {"design": design, **result})
+            return (f"difficulty {design} '{mission_of(result['task'])}' trial "
+                    f"{result['trial']}: right at step {result['first_right']}")
+        jobs.append(Job("difficulty", args, config.difficulty_max_steps
+                        if design == "paper" else 5, filed))
+    return jobs
+
+
+def _baseline_jobs(config: ReproduceConfig, out: str, locks: ExitStack) -> list[Job]:
+    if not config.baseline_trials:
+        return []
+    from goalgebra.baseline import BaselineConfig, todo
+
+    baseline = BaselineConfig(trials=config.baseline_trials, tasks=config.baseline_tasks,
+                              max_steps=config.baseline_max_steps, seed=config.seed)
+    folder = os.path.join(out, "baseline")
+    locks.enter_context(storage.locked(folder))
+
+    def filed(record):
+        add_trial(folder, record)
+        return f"baseline trial {record['trial']}: steps {record['steps']}"
+    return [Job("baseline", (baseline, i, folder), baseline.tasks * baseline.max_steps / 20,
+                filed) for i in todo(baseline, folder)]
 
 
 def _leave_translator(out: str) -> None:
@@ -277,20 +338,3 @@ def _leave_translator(out: str) -> None:
     if storage.has_version(source) and not storage.has_version(DEFAULT_TRANSLATOR):
         translator, meta = load_translator(source)
         save_translator(translator, DEFAULT_TRANSLATOR, meta.get("history", []))
-
-
-def _run_difficulty(config: ReproduceConfig, out: str, executor: str, workers: int,
-                    address: str | None, log: Callable[[str], None]) -> None:
-    if not config.difficulty_trials:
-        return
-    path = os.path.join(out, "difficulty.jsonl")
-    done = {(r["design"], r["task"], r["trial"]) for r in storage.read_jsonl(path)}
-    todo = [(d, job) for d, job in difficulty_jobs(config) if (d, job[2], job[3]) not in done]
-    progress = Progress(len(todo), workers, log)
-    log(f"difficulty: {len(todo)} runs of a task learned alone")
-    for k, result in run_jobs(difficulty_job, [job for _, job in todo], executor, workers,
-                              address):
-        design = todo[k][0]
-        storage.append_jsonl(path, {"design": design, **result})
-        progress(f"difficulty {design} '{mission_of(result['task'])}' trial {result['trial']}: "
-                 f"right at step {result['first_right']}")

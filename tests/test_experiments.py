@@ -44,5 +44,4 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     assert len(load_trials(os.path.join(out, "serial", "best-pretrained-logic-d1"))) == 1
     again = []
     reproduce(config, out, executor="inline", log=again.append)  # everything is done
-    assert "grid: 2 settings, 0 trials to run" in again
-    assert "difficulty: 0 runs of a task learned alone" in again
+    assert "0 jobs to run: 0 serial, 0 baseline, 0 difficulty" in again
