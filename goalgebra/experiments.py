@@ -91,8 +91,7 @@ def grid(config: ReproduceConfig) -> list[Setting]:
     control = SERIAL["paper"]
     control = dataclasses.replace(control, finetune=dataclasses.replace(
         control.finetune, max_steps=config.control_max_steps,
-        check_every=config.control_check_every), tasks=config.control_tasks,
-        trials=config.control_trials)
+        check_every=config.control_check_every), tasks=config.control_tasks)
     for design, base, trials in (("best", SERIAL["best"], config.trials),
                                  ("control", control, config.control_trials)):
         if trials == 0:
