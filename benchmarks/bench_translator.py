@@ -20,11 +20,13 @@ import torch
 
 from goalgebra.algebra import truth_of
 from goalgebra.decoding import FROZEN
+from goalgebra.env import CHECK_EPISODES
 from goalgebra.exact import ExactValues
 from goalgebra.feedback import env_reward
 from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, train_step
 from goalgebra.rollout import RoomBatch
 from goalgebra.seq2seq import Seq2SeqConfig
+from goalgebra.serial import PRESETS
 from goalgebra.translator import build_translator
 
 MISSION = "pick up the red ball"
@@ -48,9 +50,10 @@ def main() -> None:
     parser.add_argument("--frozen", default="default", choices=["default", *FROZEN])
     parser.add_argument("--repeats", action="store_true",
                         help="let an operand repeat (x and x), as before 2026-12-13")
-    # the encoder-decoder's first-task settings (the pointer's best are FinetuneConfig's own)
-    parser.add_argument("--lr", type=float, default=1e-4)
-    parser.add_argument("--entropy-bonus", type=float, default=0.01)
+    # the encoder-decoder's settings (the paper preset's; the pointer's are FinetuneConfig's)
+    parser.add_argument("--lr", type=float, default=PRESETS["paper"].finetune.lr)
+    parser.add_argument("--entropy-bonus", type=float,
+                        default=PRESETS["paper"].finetune.entropy_bonus)
     parser.add_argument("--out", default="benchmarks/results/translator.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -68,7 +71,7 @@ def main() -> None:
             config = FinetuneConfig(feedback=feedback, update=update, seed=seed, max_steps=100,
                                     check_every=10, solved_by=solved_by, frozen=args.frozen,
                                     lr=args.lr, entropy_bonus=args.entropy_bonus,
-                                    check_episodes=100, on_equal="skip")
+                                    check_episodes=CHECK_EPISODES, on_equal="skip")
             out = finetune(tr, make_optimizer(tr, config), MISSION, truth, values, config,
                            log=lambda _: None)
             runs.append({"seed": seed, "solved": out["solved"], "steps": out["steps"],

@@ -32,7 +32,15 @@ from torch import nn
 
 from goalgebra import storage
 from goalgebra.algebra import COLORS, CONJUNCTIONS, TYPES, mission_of, reading_sets
-from goalgebra.env import OBS_TYPES, PAPER_REWARDS, PickUpObjEnv
+from goalgebra.env import (
+    CHECK_EPISODES,
+    DISTRACTORS,
+    OBS_TYPES,
+    PAPER_REWARDS,
+    ROOM_SIZE,
+    SOLVED_SUCCESSES,
+    PickUpObjEnv,
+)
 from goalgebra.exact import NUM_ACTIONS
 from goalgebra.options import from_dict, setting, validate
 from goalgebra.qnets import GOAL_ATTRIBUTES, egocentric
@@ -45,15 +53,17 @@ from goalgebra.rollout import RoomBatch
 class BaselineConfig:
     preset: str = setting("default", "settings preset", choices=("default", "paper"))
     obs_type: str = setting("symbolic", "observation", choices=OBS_TYPES)
-    num_distractors: int = setting(1, "distractors in each room", minimum=0, flag="distractors")
-    room_size: int = setting(7, "room width and height, walls included", minimum=4)
+    num_distractors: int = setting(DISTRACTORS, "distractors in each room", minimum=0,
+                                   flag="distractors")
+    room_size: int = setting(ROOM_SIZE, "room width and height, walls included", minimum=4)
     trials: int = setting(10, "trials, each a shuffled order of the 18 tasks", minimum=1)
     tasks: int = setting(len(CONJUNCTIONS), "tasks of the order to learn", minimum=1)
     max_steps: int = setting(20_000, "training steps per task at most (the paper's cap)",
                              minimum=1)
     check_every: int = setting(1_000, "training steps between solved checks", minimum=1)
-    check_episodes: int = setting(100, "episodes of a solved check", minimum=1)
-    solved_successes: int = setting(95, "successes per 100 a solved check needs", minimum=0)
+    check_episodes: int = setting(CHECK_EPISODES, "episodes of a solved check", minimum=1)
+    solved_successes: int = setting(SOLVED_SUCCESSES, "successes per 100 a solved check needs",
+                                    minimum=0)
     read_episodes: int = setting(10, "episodes per mission when reading all missions after a "
                                      "task (5 for the other wordings and synonyms)", minimum=1)
     num_envs: int = setting(8, "rooms stepped together", minimum=1)

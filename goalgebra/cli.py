@@ -65,10 +65,12 @@ def _value_options(p: argparse.ArgumentParser) -> None:
 
 
 def _room_options(p: argparse.ArgumentParser, episodes: int | None = None) -> None:
-    p.add_argument("--distractors", type=_count, default=1, help="distractors in each room "
-                   "(default: 1)")
-    p.add_argument("--room-size", type=_positive, default=7,
-                   help="room width and height, walls included (default: 7)")
+    from goalgebra.env import DISTRACTORS, ROOM_SIZE
+
+    p.add_argument("--distractors", type=_count, default=DISTRACTORS,
+                   help=f"distractors in each room (default: {DISTRACTORS})")
+    p.add_argument("--room-size", type=_positive, default=ROOM_SIZE,
+                   help=f"room width and height, walls included (default: {ROOM_SIZE})")
     p.add_argument("--seed", type=_count, default=0, help="random seed (default: 0)")
     if episodes is not None:
         p.add_argument("--episodes", type=_positive, default=episodes,

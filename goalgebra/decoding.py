@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from goalgebra.algebra import PRIMITIVES
+from goalgebra.algebra import MAX_MISSION_WORDS, PRIMITIVES
 
 END = "<end>"
 GRAMMARS: dict[str, tuple[str, ...]] = {
@@ -22,7 +22,7 @@ GRAMMARS: dict[str, tuple[str, ...]] = {
 MAX_TOKENS = {"conjunctive": 3, "extended": 9}
 FROZEN = ("none", "embeddings", "encoder", "lower")
 INITS = ("pretrained", "random")
-MAX_MISSION_WORDS, MAX_MISSION_CHARS = 100, 500  # MiniLM reads 512 subwords at most
+MAX_MISSION_CHARS = 500  # MiniLM reads 512 subwords at most
 
 
 class TranslatorError(ValueError):

@@ -28,7 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from goalgebra.algebra import NUM_GOALS, PRIMITIVE_MASKS, VALUE_FUNCTIONS
-from goalgebra.env import NO_GOAL, OBS_TYPES, PickUpObjEnv, Rewards
+from goalgebra.env import DISTRACTORS, NO_GOAL, OBS_TYPES, ROOM_SIZE, PickUpObjEnv, Rewards
 from goalgebra.exact import NUM_ACTIONS
 from goalgebra.options import setting, validate
 from goalgebra.rollout import RoomBatch
@@ -39,8 +39,9 @@ from goalgebra.rollout import RoomBatch
 @dataclass
 class DQNConfig:
     preset: str = setting("default", "settings preset", choices=("default", "paper"))
-    num_distractors: int = setting(1, "distractors in each room", minimum=0, flag="distractors")
-    room_size: int = setting(7, "room width and height, walls included", minimum=4)
+    num_distractors: int = setting(DISTRACTORS, "distractors in each room", minimum=0,
+                                   flag="distractors")
+    room_size: int = setting(ROOM_SIZE, "room width and height, walls included", minimum=4)
     seed: int = setting(0, "random seed", minimum=0)
     max_steps: int = setting(300_000, "env steps, all value functions together", minimum=1)
     obs_type: str = setting("symbolic", "observation the network reads", choices=OBS_TYPES)

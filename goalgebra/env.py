@@ -42,6 +42,9 @@ class Rewards:
 
 PAPER_REWARDS = Rewards()
 MAX_STEPS = 50
+DISTRACTORS = 1  # the paper's main setting (it also runs 4)
+ROOM_SIZE = 7  # BabyAI's PickupDist; walls included
+CHECK_EPISODES, SOLVED_SUCCESSES = 100, 95  # the paper's solved check: >= 95 of 100 episodes
 NO_GOAL = -1  # info["goal"] while nothing has been picked up
 OBS_TYPES = ("symbolic", "rgb")
 RGB_TILE = 12  # 7 cells x 12 px = the paper's 84 x 84 image for the default room
@@ -144,8 +147,8 @@ class PickUpObjEnv(RoomGridLevel):
     def __init__(
         self,
         task: str | Expr | None = None,
-        num_distractors: int = 1,
-        room_size: int = 7,
+        num_distractors: int = DISTRACTORS,
+        room_size: int = ROOM_SIZE,
         max_steps: int = MAX_STEPS,
         obs_type: str = "symbolic",
         rewards: Rewards = PAPER_REWARDS,

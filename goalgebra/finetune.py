@@ -27,6 +27,7 @@ import torch
 
 from goalgebra.algebra import AlgebraError, Expr, equivalent, parse
 from goalgebra.decoding import FROZEN, AlgebraDecoder
+from goalgebra.env import DISTRACTORS, SOLVED_SUCCESSES
 from goalgebra.feedback import env_reward, logic_reward
 from goalgebra.options import setting, validate
 from goalgebra.rollout import RoomBatch
@@ -54,10 +55,11 @@ class FinetuneConfig:
                              choices=("equivalence", "rollouts"))
     check_episodes: int = setting(0, "rollouts of a solved check (0 with equivalence: the goal "
                                      "set alone decides)", minimum=0)
-    solved_successes: int = setting(95, "successes per 100 rollouts a solved check needs",
+    solved_successes: int = setting(SOLVED_SUCCESSES, "successes per 100 rollouts a check needs",
                                     minimum=0)
     rollouts: int = setting(50, "rollouts per env reward", minimum=1)
-    num_distractors: int = setting(1, "distractors in each room", minimum=0, flag="distractors")
+    num_distractors: int = setting(DISTRACTORS, "distractors in each room", minimum=0,
+                                   flag="distractors")
     on_equal: str = setting("entropy", "all rewards of a step equal: skip it, or (all failed) "
                                        "an entropy step", choices=("skip", "entropy"))
     frozen: str = setting("default", "parameters kept as initialised (default: the design's "

@@ -37,6 +37,7 @@ from goalgebra.algebra import (
     reading_sets,
 )
 from goalgebra.decoding import AlgebraDecoder
+from goalgebra.env import CHECK_EPISODES
 from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer
 from goalgebra.options import setting, validate
 from goalgebra.pointer import PointerConfig
@@ -74,7 +75,8 @@ PRESETS: dict[str, SerialConfig] = {
     "paper": SerialConfig(
         translator=Seq2SeqConfig(),
         finetune=FinetuneConfig(lr=1e-4, entropy_bonus=0.01, check_every=100,
-                                solved_by="rollouts", check_episodes=100, max_steps=300)),
+                                solved_by="rollouts", check_episodes=CHECK_EPISODES,
+                                max_steps=300)),
 }
 
 

@@ -156,13 +156,32 @@ def test_every_satisfiable_expression_is_worded_and_read_back(expr):
 @pytest.mark.parametrize("mission, problem", [
     ("pick up the pink ball", "unknown word 'pink'"),
     ("", "empty mission"),
-    ("pick up the red", "cannot read mission"),
-    ("pick up a ball that is neither red nor red or", "cannot read mission"),
+    ("pick up the red", "mission 'pick up the red' ends too early"),
+    ("pick up the", "ends too early"),
+    ("pick up a ball that is neither red nor red or", "ends too early"),
+    ("pick up the ball red", "cannot read mission 'pick up the ball red' near column 18"),
+    ("pick up the red ball " * 30, "mission too long (150 words; at most 100)"),
+    ("pick up the " + "x" * 5000, "unknown word 'xxxxxxxx"),
 ])
 def test_bad_missions_get_a_clear_error(mission, problem):
     with pytest.raises(AlgebraError) as info:
         parse_mission(mission)
-    assert problem in str(info.value)
+    assert problem in str(info.value) and len(str(info.value)) < 200
+
+
+@pytest.mark.parametrize("text", [
+    "pickup_red" + " and pickup_red" * 400,
+    "not " * 500 + "pickup_red",
+    "(" * 300 + "pickup_red" + ")" * 300,
+])
+def test_deep_or_long_expressions_are_refused_in_one_short_line(text):
+    with pytest.raises(AlgebraError, match=r"expression too long \(\d[\d,]* tokens; at most 200\)"):
+        parse(text)
+
+
+def test_the_longest_expression_allowed_still_parses():
+    text = "pickup_red" + " or pickup_red" * 99  # 199 tokens: a left-deep tree of 99 levels
+    assert goal_indices(parse(text)) == goal_indices("pickup_red")
 
 
 @given(st.text(max_size=40))
