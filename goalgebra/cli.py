@@ -424,14 +424,13 @@ def cmd_translate(args) -> None:
 # --- the parser ------------------------------------------------------------------------------
 
 
-def _serial_parser(sub) -> None:
+def _serial_options(p: argparse.ArgumentParser) -> None:
     from goalgebra.finetune import FinetuneConfig
     from goalgebra.options import add_options
     from goalgebra.serial import PRESETS, SerialConfig
 
-    p = sub.add_parser("serial", help="the 18 tasks learned in series: steps and zero-shot",
-                       description="The paper's transfer experiment: a fresh translator per "
-                                   "trial learns the 18 missions in a shuffled order.")
+    p.description = ("The paper's transfer experiment: a fresh translator per trial learns the "
+                     "18 missions in a shuffled order.")
     _preset_option(p)
     _translator_options(p, PRESETS["best"])
     add_options(p, FinetuneConfig, PRESETS["best"].finetune, skip=("seed",))
@@ -445,15 +444,13 @@ def _serial_parser(sub) -> None:
     p.set_defaults(command_fn=cmd_serial)
 
 
-def _reproduce_parser(sub) -> None:
+def _reproduce_options(p: argparse.ArgumentParser) -> None:
     from goalgebra.experiments import PRESETS, ReproduceConfig
     from goalgebra.options import add_options
 
-    p = sub.add_parser("reproduce", help="the paper's experiments end to end: values, the "
-                       "grid of tasks in series, figures, table, REPORT.md",
-                       description="quick (the default): the paper's effects with fewer "
-                                   "trials, under 20 minutes on 2 cores; paper: everything, "
-                                   "10 trials a setting, hours. Resumes where it stopped.")
+    p.description = ("quick (the default): the paper's effects with fewer trials, under 20 "
+                     "minutes on 2 cores; paper: everything, 10 trials a setting, hours. "
+                     "Resumes where it stopped.")
     p.add_argument("--preset", default="quick", choices=list(PRESETS),
                    help="quick or paper (default: quick)")
     add_options(p, ReproduceConfig, PRESETS["quick"],
@@ -465,12 +462,10 @@ def _reproduce_parser(sub) -> None:
     p.set_defaults(command_fn=cmd_reproduce)
 
 
-def _baseline_parser(sub) -> None:
+def _baseline_options(p: argparse.ArgumentParser) -> None:
     from goalgebra.baseline import BaselineConfig
     from goalgebra.options import add_options
 
-    p = sub.add_parser("baseline", help="the non-compositional baseline (a mission-conditioned "
-                       "DQN) learning the 18 tasks in series")
     p.add_argument("--preset", default="default", choices=["default", "paper"],
                    help="default: the symbolic room on a CPU; paper: 84 x 84 RGB and the "
                         "Nature-CNN trunk, for a GPU (default: default)")
@@ -481,12 +476,11 @@ def _baseline_parser(sub) -> None:
     p.set_defaults(command_fn=cmd_baseline)
 
 
-def _finetune_parser(sub) -> None:
+def _finetune_options(p: argparse.ArgumentParser) -> None:
     from goalgebra.finetune import FinetuneConfig
     from goalgebra.options import add_options
     from goalgebra.serial import PRESETS
 
-    p = sub.add_parser("finetune", help="fine-tune a translator on a mission with RL")
     p.add_argument("--mission", required=True, help="a mission in BabyAI's words")
     _preset_option(p)
     _translator_options(p, PRESETS["best"])
@@ -501,18 +495,18 @@ def _finetune_parser(sub) -> None:
     p.set_defaults(command_fn=cmd_finetune)
 
 
-def _values_parsers(sub) -> None:
+def _train_values_options(p: argparse.ArgumentParser) -> None:
     from goalgebra.dqn import DQNConfig
     from goalgebra.options import add_options
 
-    p = sub.add_parser("train-values", help="learn the 11 value functions with deep Q-learning")
     p.add_argument("--run", metavar="DIR", required=True, help="folder for checkpoints, metrics")
     add_options(p, DQNConfig)
     p.add_argument("--resume", action="store_true", help="continue DIR from its last checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(command_fn=cmd_train_values)
 
-    p = sub.add_parser("evaluate", help="success of composed policies over a set of tasks")
+
+def _evaluate_options(p: argparse.ArgumentParser) -> None:
     _value_options(p)
     p.add_argument("--tasks", default="conjunctions",
                    help=f"{', '.join(TASK_SETS)}, or one expression (default: conjunctions)")
@@ -521,7 +515,8 @@ def _values_parsers(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(command_fn=cmd_evaluate)
 
-    p = sub.add_parser("table", help="the paper's tables from runs")
+
+def _table_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("which", choices=["primitives", "serial"],
                    help="primitives: Appendix A from train-values runs; serial: the headline "
                         "transfer table from serial run folders")
@@ -533,17 +528,13 @@ def _values_parsers(sub) -> None:
     p.set_defaults(command_fn=cmd_table)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="goalgebra", description=__doc__,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    p = sub.add_parser("parse", help="canonical form, goal set and mission of an expression")
+def _parse_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("expression", help="e.g. 'pickup_ball and not pickup_red'")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(command_fn=cmd_parse)
 
-    p = sub.add_parser("follow", help="read a mission and act on it with the composed policy")
+
+def _follow_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", help="e.g. 'pick up the red ball'")
     p.add_argument("--model", metavar="DIR", help="a fine-tuned translator (default: "
                    f"{DEFAULT_TRANSLATOR})")
@@ -554,30 +545,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gif", metavar="FILE", help="save the episode as an animated GIF")
     p.set_defaults(command_fn=cmd_follow)
 
-    p = sub.add_parser("translate", help="the greedy expression of a mission and its probability")
+
+def _translate_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", help="e.g. 'pick up the red ball'")
     p.add_argument("--model", default=DEFAULT_TRANSLATOR, metavar="DIR",
                    help=f"a fine-tuned translator (default: {DEFAULT_TRANSLATOR})")
     p.set_defaults(command_fn=cmd_translate)
 
-    _reproduce_parser(sub)
-    _finetune_parser(sub)
-    _baseline_parser(sub)
-    _serial_parser(sub)
-    p = sub.add_parser("plot", help="figures of serial runs: zero-shot and steps per task")
+
+def _plot_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="serial run folders")
     p.add_argument("--out", default="serial.png", metavar="FILE",
                    help="the figure, PNG or PDF (default: serial.png)")
     p.set_defaults(command_fn=cmd_plot)
-    _values_parsers(sub)
+
+
+COMMANDS = {
+    "reproduce": ("the paper's experiments end to end: values, the grid of tasks in series, "
+                  "figures, table, REPORT.md", _reproduce_options),
+    "parse": ("canonical form, goal set and mission of an expression", _parse_options),
+    "follow": ("read a mission and act on it with the composed policy", _follow_options),
+    "translate": ("the greedy expression of a mission and its probability", _translate_options),
+    "finetune": ("fine-tune a translator on a mission with RL", _finetune_options),
+    "serial": ("the 18 tasks learned in series: steps and zero-shot", _serial_options),
+    "baseline": ("the non-compositional baseline (a mission-conditioned DQN) learning the 18 "
+                 "tasks in series", _baseline_options),
+    "plot": ("figures of serial runs: zero-shot and steps per task", _plot_options),
+    "train-values": ("learn the 11 value functions with deep Q-learning", _train_values_options),
+    "evaluate": ("success of composed policies over a set of tasks", _evaluate_options),
+    "table": ("the paper's tables from runs", _table_options),
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The command line; with ``command``, only that command's options are built (so that
+    ``follow`` does not import the training code that other commands' options come from)."""
+    parser = _Parser(prog="goalgebra", description=__doc__,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, (text, add) in COMMANDS.items():
+        p = sub.add_parser(name, help=text)
+        if command in (None, name):
+            add(p)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     from goalgebra.decoding import TranslatorError
 
+    argv = sys.argv[1:] if argv is None else argv
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser(argv[0] if argv and argv[0] in COMMANDS else None).parse_args(argv)
         args.command_fn(args)
     except (UsageError, AlgebraError, TranslatorError, ValueError, CheckpointError,
             OSError) as error:

@@ -219,8 +219,10 @@ class Progress:
 
 
 def reproduce(config: ReproduceConfig, out: str, executor: str = "process", workers: int = 2,
-              address: str | None = None, log: Callable[[str], None] = print) -> str:
-    """Run (or resume) everything in ``out``; returns the path of the report."""
+              address: str | None = None, log: Callable[[str], None] = print,
+              translator_home: str | None = None) -> str:
+    """Run (or resume) everything in ``out``; returns the path of the report. The best
+    pretrained translator is left in ``translator_home`` (default: where ``follow`` looks)."""
     with storage.locked(out), ExitStack() as locks:
         storage.write_json(os.path.join(out, "metadata.json"), metadata(config))
         settings = grid(config)
@@ -237,7 +239,7 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         for k, result in run_jobs(run_job, [(j.kind, j.args) for j in jobs], executor,
                                   workers, address):
             progress(jobs[k].done(result))
-        _leave_translator(out)
+        _leave_translator(out, translator_home)
         from goalgebra.plots import write_figures
         from goalgebra.report import write_report
 
@@ -328,12 +330,13 @@ def _baseline_jobs(config: ReproduceConfig, out: str, locks: ExitStack) -> list[
                 filed) for i in todo(baseline, folder)]
 
 
-def _leave_translator(out: str) -> None:
+def _leave_translator(out: str, home: str | None) -> None:
     """Put the best pretrained translator (trial 0 after all 18 tasks) where ``follow`` looks
     by default, unless one is there already."""
     from goalgebra.translator import DEFAULT_TRANSLATOR, load_translator, save_translator
 
+    home = home or DEFAULT_TRANSLATOR
     source = os.path.join(out, "serial", "best-pretrained-logic-d1", "trial-0")
-    if storage.has_version(source) and not storage.has_version(DEFAULT_TRANSLATOR):
+    if storage.has_version(source) and not storage.has_version(home):
         translator, meta = load_translator(source)
-        save_translator(translator, DEFAULT_TRANSLATOR, meta.get("history", []))
+        save_translator(translator, home, meta.get("history", []))

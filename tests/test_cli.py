@@ -92,3 +92,17 @@ def test_every_option_of_every_command_has_help_text():
                if not isinstance(action, argparse._HelpAction) and not action.help]
     assert not missing, missing
     assert all(action.help for action in commands._choices_actions)
+
+
+def test_follow_and_translate_import_no_training_code():
+    script = ("import sys, io, contextlib\nfrom goalgebra.cli import main\n"
+              "with contextlib.redirect_stdout(io.StringIO()):\n"
+              "    main(['follow', 'pick up the red ball', '--grammar-parser'])\n"
+              "    main(['translate', 'pick up the red ball', '--model', '/no/such'])\n"
+              "print(' '.join(m for m in sys.modules if m.startswith('goalgebra')))\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=120)
+    loaded = set(result.stdout.split())
+    assert "goalgebra.values" in loaded and "goalgebra.translator" in loaded
+    assert not loaded & {"goalgebra.finetune", "goalgebra.dqn", "goalgebra.serial",
+                         "goalgebra.experiments", "goalgebra.baseline"}, loaded

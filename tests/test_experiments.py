@@ -35,13 +35,18 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     config = dataclasses.replace(config, trials=1)
     out = str(tmp_path / "out")
     lines = []
-    report = reproduce(config, out, executor="inline", log=lines.append)
+    home = str(tmp_path / "translator")  # where follow would look
+    report = reproduce(config, out, executor="inline", log=lines.append, translator_home=home)
     text = Path(report).read_text()
     assert "| best, pretrained, logic, 1 dist. | 1 | 5.0 | 100% | 86% |" in text
     assert "baseline (no algebra)" in text and "fig3.png" in text and "fig4.png" in text
     for name in ("fig3.png", "fig3.pdf", "fig3.csv", "fig4.png", "fig3f.png"):
         assert os.path.getsize(os.path.join(out, "figures", name)) > 0
     assert len(load_trials(os.path.join(out, "serial", "best-pretrained-logic-d1"))) == 1
+    from goalgebra.translator import load_translator
+
+    assert load_translator(home)[0].translate("pick up the red ball")[0] in (
+        "pickup_red and pickup_ball", "pickup_ball and pickup_red")
     again = []
-    reproduce(config, out, executor="inline", log=again.append)  # everything is done
+    reproduce(config, out, executor="inline", log=again.append, translator_home=home)
     assert "0 jobs to run: 0 serial, 0 baseline, 0 difficulty" in again
