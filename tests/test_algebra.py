@@ -19,6 +19,7 @@ from goalgebra.algebra import (
     normal_form,
     parse,
     parse_mission,
+    satisfiable,
     to_text,
 )
 from tests.conftest import expressions
@@ -210,3 +211,25 @@ def test_the_transfer_missions_are_babyai_wordings_read_back_as_their_tasks():
         for mission, truth in zip(missions, truths, strict=True):
             words = [w.removeprefix("pickup_") for w in truth.split(" and ")]
             assert all(w in mission or w in ("grey", "purple", "ball", "box") for w in words)
+
+
+@pytest.mark.parametrize("task, form", [
+    # worded by exclusion (4 or 5 colours), expressed by exclusion, the type first
+    ("pickup_ball and not (pickup_red or pickup_blue)",
+     "pickup_ball and not (pickup_red or pickup_blue)"),
+    ("not (pickup_red or pickup_blue)", "not (pickup_red or pickup_blue)"),
+    ("not pickup_red and pickup_ball", "pickup_ball and not pickup_red"),
+    # up to 3 colours listed, the colours first
+    ("pickup_key and (pickup_red or pickup_blue or pickup_green)",
+     "(pickup_red or pickup_blue or pickup_green) and pickup_key"),
+    ("pickup_box or pickup_ball or pickup_key", "pickup_box or pickup_ball or pickup_key"),
+])
+def test_normal_forms_mirror_the_wording(task, form):
+    assert str(normal_form(task)) == form
+
+
+def test_canonical_text_parenthesises_only_where_needed():
+    assert to_text(parse("not (pickup_red)")) == "not pickup_red"
+    assert to_text(parse("not (pickup_red and pickup_ball)")) == "not (pickup_red and pickup_ball)"
+    with pytest.raises(UnsatisfiableTask, match="'pickup_red and pickup_blue' accepts no object"):
+        satisfiable("pickup_red and pickup_blue")
