@@ -44,7 +44,7 @@ from goalgebra.env import (
 from goalgebra.exact import NUM_ACTIONS
 from goalgebra.options import from_dict, setting, validate
 from goalgebra.qnets import GOAL_ATTRIBUTES, egocentric
-from goalgebra.rollout import RoomBatch
+from goalgebra.rollout import ROOMS, RoomBatch
 
 # --- settings ------------------------------------------------------------------------------------
 
@@ -74,6 +74,7 @@ class BaselineConfig:
     learning_starts: int = setting(1_000, "random steps before the first update", minimum=0)
     train_every: int = setting(1, "training steps per gradient update", minimum=1)
     target_every: int = setting(1_000, "updates between hard target copies", minimum=1)
+    grad_clip: float = setting(10.0, "gradient norm clip", above=0)
     eps_start: float = setting(1.0, "exploration rate at the start of each task", minimum=0)
     eps_end: float = setting(0.05, "exploration rate after eps_steps", minimum=0)
     eps_steps: int = setting(5_000, "training steps over which epsilon anneals, per task",
@@ -224,7 +225,7 @@ class Learner:
         loss = F.smooth_l1_loss(q_taken, target)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        nn.utils.clip_grad_norm_(self.net.parameters(), 10.0)
+        nn.utils.clip_grad_norm_(self.net.parameters(), c.grad_clip)
         self.optimizer.step()
         self._read.clear()
         self.updates += 1
@@ -319,7 +320,7 @@ def trial(config: BaselineConfig, index: int, folder: str,
     obs_shape = PickUpObjEnv(**room).observation_space.shape
     torch.manual_seed(seed)
     learner, rng = Learner(config, obs_shape), np.random.default_rng(seed)
-    rooms, check_rooms = RoomBatch(config.num_envs, **room), RoomBatch(32, **room)
+    rooms, check_rooms = RoomBatch(config.num_envs, **room), RoomBatch(ROOMS, **room)
     saved = os.path.join(folder, f"trial-{index}")
     if storage.has_version(saved):
         record = restore(learner, rng, saved)

@@ -511,7 +511,10 @@ def _evaluate_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", default="conjunctions",
                    help=f"{', '.join(TASK_SETS)}, or one expression (default: conjunctions)")
     _room_options(p, episodes=200)
-    p.add_argument("--envs", type=_positive, default=32, help="rooms stepped together")
+    from goalgebra.rollout import ROOMS
+
+    p.add_argument("--envs", type=_positive, default=ROOMS,
+                   help=f"rooms stepped together (default: {ROOMS})")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(command_fn=cmd_evaluate)
 

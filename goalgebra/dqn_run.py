@@ -23,7 +23,7 @@ from goalgebra.algebra import CONJUNCTIONS, EXTENDED, NUM_GOALS, PRIMITIVES, VAL
 from goalgebra.dqn import REPLAY_FIELDS, DQNConfig, Experience, Learner, Replay, learn
 from goalgebra.options import from_dict
 from goalgebra.qnets import LearnedValues, build_network
-from goalgebra.rollout import RoomBatch, evaluate, summarize
+from goalgebra.rollout import ROOMS, RoomBatch, evaluate, summarize
 from goalgebra.storage import CheckpointError
 from goalgebra.values import ComposedPolicy, greedy_actions
 
@@ -217,7 +217,7 @@ def stop_rule_scores(learner: Learner, config: DQNConfig) -> tuple[float | None,
     negations use MIN. MIN alone ("go to the nearest object") has action gaps too small to
     be a fair test and is not required."""
     values = LearnedValues([learner], config.device)
-    batch = RoomBatch(min(32, config.eval_episodes), **config.room())
+    batch = RoomBatch(min(ROOMS, config.eval_episodes), **config.room())
     scores: dict[str, float] = {}
     for name in learner.names:
         if name == "MIN" and len(learner.names) > 1:
@@ -234,7 +234,7 @@ def stop_rule_scores(learner: Learner, config: DQNConfig) -> tuple[float | None,
 
     def composed(tasks):
         return evaluate(lambda t: ComposedPolicy(values, t), tasks, config.eval_episodes,
-                        seed=EVAL_SEED, num_envs=min(32, config.eval_episodes),
+                        seed=EVAL_SEED, num_envs=min(ROOMS, config.eval_episodes),
                         **config.room())["mean_success"]
     scores["extended tasks (mean)"] = composed(EXTENDED)
     return composed(CONJUNCTIONS), scores

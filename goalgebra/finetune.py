@@ -30,7 +30,7 @@ from goalgebra.decoding import FROZEN, AlgebraDecoder
 from goalgebra.env import DISTRACTORS, SOLVED_SUCCESSES
 from goalgebra.feedback import env_reward, logic_reward
 from goalgebra.options import setting, validate
-from goalgebra.rollout import RoomBatch
+from goalgebra.rollout import ROOMS, RoomBatch
 from goalgebra.values import ComposedPolicy, ValueFunctions
 
 
@@ -149,7 +149,7 @@ def finetune(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, missi
     rng = np.random.default_rng(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     distractors = config.num_distractors
-    rooms = RoomBatch(max(1, min(32, config.check_episodes)), num_distractors=distractors)
+    rooms = RoomBatch(max(1, min(ROOMS, config.check_episodes)), num_distractors=distractors)
     reward_rooms = RoomBatch(min(50, config.rollouts), num_distractors=distractors)
     checks, updates, ok, step = [], 0, False, 0
     for step in range(config.max_steps + 1):

@@ -53,7 +53,7 @@ class SharedQNetwork(nn.Module):
     """Q(s, g, .) for every value function, the goal an input: the egocentric room (walls,
     objects, objects of the goal's kind) and the goal's colour and type -> ``[heads, A]``."""
 
-    def __init__(self, view_cells: int, num_heads: int, hidden: int = 256):
+    def __init__(self, view_cells: int, num_heads: int, hidden: int):
         super().__init__()
         self.num_heads = num_heads
         self.body = nn.Sequential(
@@ -76,7 +76,7 @@ class SharedQNetwork(nn.Module):
 
 
 def build_network(network: str, obs_type: str, obs_shape: tuple[int, ...], num_heads: int,
-                  hidden: int = 256) -> nn.Module:
+                  hidden: int) -> nn.Module:
     """``shared-mlp`` on symbolic observations, ``per-goal-nature-cnn`` on 84 x 84 RGB."""
     if network == "per-goal-nature-cnn":
         if obs_type != "rgb" or tuple(obs_shape) != (84, 84, 3):

@@ -10,6 +10,7 @@ import numpy as np
 from goalgebra.algebra import NUM_GOALS, Expr, canonical
 from goalgebra.env import NO_GOAL, PickUpObjEnv
 
+ROOMS = 32  # rooms stepped together when evaluating
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(observations [B, ...], goals present [B, G]) -> actions [B]."""
 
@@ -33,7 +34,7 @@ class RoomBatch:
     and the goals present in it; evaluation (``run``) and the DQN's experience collection
     both step rooms through ``reset_room`` and ``step``."""
 
-    def __init__(self, num_envs: int = 32, **env_kwargs):
+    def __init__(self, num_envs: int = ROOMS, **env_kwargs):
         if num_envs < 1:
             raise ValueError(f"a batch needs at least one room, not {num_envs}")
         self.envs = [PickUpObjEnv(**env_kwargs) for _ in range(num_envs)]
@@ -103,7 +104,7 @@ def summarize(episodes: list[Episode]) -> dict[str, float | int]:
 
 
 def evaluate(policy_for: Callable[[str], Policy], tasks: Iterable[str | Expr], episodes: int,
-             seed: int = 0, num_envs: int = 32, **env_kwargs) -> dict:
+             seed: int = 0, num_envs: int = ROOMS, **env_kwargs) -> dict:
     """Success of each task's policy, as the JSON ``goalgebra evaluate --json`` prints."""
     batch = RoomBatch(min(num_envs, episodes), **env_kwargs)
     report = {}
