@@ -394,8 +394,12 @@ def restore(learner: Learner, rng: np.random.Generator, folder: str) -> dict:
 # --- the serial run -------------------------------------------------------------------------
 
 
-def trial_job(config: BaselineConfig, index: int, folder: str) -> dict:
-    return trial(config, index, folder, log=lambda _: None)
+def trial_job(config: BaselineConfig, index: int, folder: str, verbose: bool = False) -> dict:
+    """One trial as an independent job; ``verbose``: a line as each task finishes."""
+    def log(line: str) -> None:
+        if verbose:
+            print(line, flush=True)
+    return trial(config, index, folder, log=log)
 
 
 def todo(config: BaselineConfig, out: str) -> list[int]:
@@ -430,8 +434,8 @@ def run_baseline(config: BaselineConfig, out: str, log: Callable[[str], None] = 
             for i in indices:
                 add_trial(out, trial(config, i, out, log))
         else:
-            for k, record in run_jobs(trial_job, [(config, i, out) for i in indices],
-                                      executor, workers, address):
+            jobs = [(config, i, out, log is print) for i in indices]
+            for k, record in run_jobs(trial_job, jobs, executor, workers, address):
                 add_trial(out, record)
                 log(f"baseline trial {indices[k]} done: steps {record['steps']}")
         return load_trials(out)

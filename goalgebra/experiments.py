@@ -229,8 +229,8 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         values = {f"d{d}": ensure_values(out, d, config, log) for d in config.distractors
                   if config.values == "learned" and "env" in config.feedbacks}
         values["exact"] = "exact"
-        jobs = _grid_jobs(settings, values, out, locks) + _difficulty_jobs(config, out) \
-            + _baseline_jobs(config, out, locks)
+        jobs = _grid_jobs(settings, values, out, locks, log is print) \
+            + _difficulty_jobs(config, out) + _baseline_jobs(config, out, locks, log is print)
         jobs.sort(key=lambda job: job.cost, reverse=True)  # the longest first: no idle tail
         log(f"{len(jobs)} jobs to run: " + ", ".join(
             f"{sum(j.kind == k for j in jobs)} {k}" for k in ("serial", "baseline",
@@ -271,7 +271,8 @@ def run_job(kind: str, args: tuple) -> dict:
     return baseline_trial(*args)
 
 
-def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack) -> list[Job]:
+def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack,
+               verbose: bool) -> list[Job]:
     jobs = []
     for s in settings:
         folder = os.path.join(out, "serial", s.name)
@@ -290,7 +291,8 @@ def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack
             def filed(record, folder=folder, name=s.name, i=i):
                 add_trial(folder, record)
                 return f"{name} trial {i}: steps {record['steps']}"
-            jobs.append(Job("serial", (s.config, i, values[s.values], save), cost, filed))
+            args = (s.config, i, values[s.values], save, s.name if verbose else None)
+            jobs.append(Job("serial", args, cost, filed))
     return jobs
 
 
@@ -313,7 +315,8 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
     return jobs
 
 
-def _baseline_jobs(config: ReproduceConfig, out: str, locks: ExitStack) -> list[Job]:
+def _baseline_jobs(config: ReproduceConfig, out: str, locks: ExitStack,
+                   verbose: bool) -> list[Job]:
     if not config.baseline_trials:
         return []
     from goalgebra.baseline import BaselineConfig, todo
@@ -326,8 +329,8 @@ def _baseline_jobs(config: ReproduceConfig, out: str, locks: ExitStack) -> list[
     def filed(record):
         add_trial(folder, record)
         return f"baseline trial {record['trial']}: steps {record['steps']}"
-    return [Job("baseline", (baseline, i, folder), baseline.tasks * baseline.max_steps / 20,
-                filed) for i in todo(baseline, folder)]
+    return [Job("baseline", (baseline, i, folder, verbose),
+                baseline.tasks * baseline.max_steps / 20, filed) for i in todo(baseline, folder)]
 
 
 def _leave_translator(out: str, home: str | None) -> None:

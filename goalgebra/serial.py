@@ -151,12 +151,17 @@ def check_config(config: SerialConfig, out: str) -> None:
                              "--out")
 
 
-def trial_job(config: SerialConfig, index: int, values: str, save: str | None) -> dict:
+def trial_job(config: SerialConfig, index: int, values: str, save: str | None,
+              label: str | None = None) -> dict:
     """One trial as an independent job (``goalgebra.executor``): ``values`` is ``exact`` or
-    the folder of a train-values run, loaded where the job runs."""
+    the folder of a train-values run, loaded where the job runs. With ``label``, each task's
+    line is printed as it finishes (from whichever process runs the job)."""
     from goalgebra.dqn_run import values_of
 
-    return trial(config, index, values_of(values), log=lambda _: None, save=save)
+    def log(line: str) -> None:
+        print(f"{label}: {line}", flush=True)
+    return trial(config, index, values_of(values), log=log if label else lambda _: None,
+                 save=save)
 
 
 def run_serial(config: SerialConfig, out: str, values: ValueFunctions | str,
@@ -184,7 +189,8 @@ def run_serial(config: SerialConfig, out: str, values: ValueFunctions | str,
         if not isinstance(values, str):
             raise ValueError("jobs in other processes load their own value functions: pass "
                              "'exact' or a train-values run folder")
-        jobs = [(config, i, values, saves[i]) for i in todo]
+        label = None if log is not print else os.path.basename(os.path.normpath(out))
+        jobs = [(config, i, values, saves[i], label) for i in todo]
         for k, record in run_jobs(trial_job, jobs, executor, workers):
             add_trial(out, record)
             log(f"trial {todo[k]} done: steps {record['steps']}")
