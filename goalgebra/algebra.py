@@ -473,3 +473,97 @@ def reading_sets() -> dict[str, tuple[list[str], list[str]]]:
         "synonyms": ([f"pick up the {SYNONYMS.get(c, c)} {SYNONYMS.get(t, t)}"
                       for c, t in renamed], [CONJUNCTIONS[GOALS.index(k)] for k in renamed]),
     }
+
+
+# --- the extended language: missions with or, not, "object", "any", several phrases ------------
+
+EXTENDED_TRAINING: tuple[tuple[str, str], ...] = (
+    ("pickup_ball and not pickup_red", "describe"),
+    ("pickup_key and (pickup_red or pickup_blue)", "describe"),
+    ("pickup_green and pickup_ball or pickup_yellow and pickup_box", "describe"),
+    ("pickup_purple", "describe"),
+    ("pickup_box and not (pickup_grey or pickup_yellow)", "describe"),
+    ("pickup_red and pickup_ball or pickup_blue and pickup_key", "any"),
+)
+"""The extended tasks a series may learn after the conjunctions, as (task, wording): one or
+two of each form; ``extended_evaluation`` holds out every goal set they use."""
+
+EXTENDED_FORMS = ("negated colour", "negated type", "colour disjunction", "type disjunction",
+                  "object / any", "two phrases")
+EXTENDED_WORDINGS = ("describe", "grab", "any")
+"""``describe``: BabyAI's style (``describe``); ``grab``: the same phrases after "grab";
+``any``: "any ...", "anything that is not a box", types excluded with "that is not a"."""
+
+
+def _any_words(p: Phrase) -> str:
+    """A phrase in the ``any`` wording: "any red or blue key", "any ball that is not red",
+    "any red object that is not a box", "anything that is not a key", "anything"."""
+    adjectives, negation = "", ""
+    if 4 <= len(p.colors) < len(COLORS):
+        missing = [c for c in COLORS if c not in p.colors]
+        negation = (f" that is not {missing[0]}" if len(missing) == 1
+                    else f" that is neither {missing[0]} nor {missing[1]}")
+    elif len(p.colors) < 4:
+        *head, last = p.colors
+        adjectives = f"{', '.join(head)} or {last} " if head else f"{last} "
+    noun = p.types[0] if len(p.types) == 1 else "object"
+    if len(p.types) == 2:
+        if negation:  # not worded in this style: the noun phrase of ``describe``
+            return "any " + p.words("a").split(" ", 1)[1]
+        negation = f" that is not a {next(t for t in TYPES if t not in p.types)}"
+    start = "anything" if not adjectives and noun == "object" else f"any {adjectives}{noun}"
+    return start + negation
+
+
+def reword(task: str | Expr, wording: str) -> str:
+    """A task worded in one of ``EXTENDED_WORDINGS``."""
+    if wording == "describe":
+        return describe(task)
+    if wording == "grab":
+        return "grab " + describe(task).removeprefix("pick up ")
+    if wording == "any":
+        return "pick up " + " or ".join(_any_words(p) for p in phrases(task))
+    raise AlgebraError(f"wording must be one of {', '.join(EXTENDED_WORDINGS)}, not {wording!r}")
+
+
+def _spread(items: list, n: int) -> list:
+    """``n`` items spread evenly over ``items`` (all when there are fewer)."""
+    if len(items) <= n:
+        return items
+    return [items[round(k * (len(items) - 1) / (n - 1))] for k in range(n)]
+
+
+def extended_evaluation() -> list[tuple[str, str, str, str]]:
+    """The held-out evaluation set of the extended language, as (form, wording, mission,
+    truth): 48 goal sets, none used by ``EXTENDED_TRAINING`` or the 18 conjunctions, each in
+    the 3 ``EXTENDED_WORDINGS``. Deterministic (no randomness: spread over each form's
+    candidates in a fixed order)."""
+    every = tuple(COLORS)
+    candidates = {
+        "negated colour": [Phrase(tuple(c for c in every if c not in out), (t,))
+                           for t in TYPES for out in itertools.combinations(COLORS, 1)]
+        + [Phrase(tuple(c for c in every if c not in out), (t,))
+           for t in TYPES for out in itertools.combinations(COLORS, 2)],
+        "negated type": [Phrase((c,), ts) for c in COLORS
+                         for ts in itertools.combinations(TYPES, 2)],
+        "colour disjunction": [Phrase(cs, (t,)) for t in TYPES
+                               for cs in itertools.combinations(COLORS, 2)],
+        "type disjunction": [Phrase(every, ts) for ts in itertools.combinations(TYPES, 2)]
+        + [Phrase(cs, ts) for cs in itertools.combinations(COLORS, 2)
+           for ts in itertools.combinations(TYPES, 2)],
+        "object / any": [Phrase((c,), TYPES) for c in COLORS] + [Phrase(every, (t,))
+                                                                  for t in TYPES],
+        "two phrases": [(Phrase((c1,), (t1,)), Phrase((c2,), (t2,)))
+                        for (c1, c2) in itertools.combinations(COLORS, 2)
+                        for t1 in TYPES for t2 in TYPES if t1 != t2],
+    }
+    trained = {goal_mask(t) for t in [t for t, _ in EXTENDED_TRAINING] + list(CONJUNCTIONS)}
+    out = []
+    for form, options in candidates.items():
+        exprs = [disjunction(*(p.expr() for p in (o if isinstance(o, tuple) else (o,))))
+                 for o in options]
+        fresh = list(dict.fromkeys(canonical(e) for e in exprs if goal_mask(e) not in trained))
+        for truth in _spread(fresh, 8):
+            out += [(form, wording, reword(truth, wording), truth)
+                    for wording in EXTENDED_WORDINGS]
+    return out

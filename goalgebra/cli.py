@@ -118,39 +118,36 @@ def _values(args):
 
 
 def _translator_options(p: argparse.ArgumentParser, preset) -> None:
-    """The translator's options: those of the pointer designs and of the encoder-decoder,
-    each shown with the preset's value."""
+    """The translator's options: those of every design, each shown with the preset's value
+    (an option two designs share is declared once)."""
     from goalgebra.options import add_options
-    from goalgebra.pointer import PointerConfig
-    from goalgebra.seq2seq import Seq2SeqConfig
     from goalgebra.translator import DESIGNS
 
     shown = preset.translator
     p.add_argument("--design", choices=list(DESIGNS), default=argparse.SUPPRESS,
-                   help="translator: mix or copy (the pointer translator, pointer.py) or "
-                        f"seq2seq (the paper's encoder-decoder) (default: {shown.design})")
-    add_options(p, PointerConfig, shown if isinstance(shown, PointerConfig) else None,
-                skip=("design",))
-    add_options(p, Seq2SeqConfig, shown if isinstance(shown, Seq2SeqConfig) else None,
-                only=("model", "well_formed"))
+                   help="translator: mix or copy (the pointer translator, pointer.py), phrase "
+                        "(the whole language, phrase.py) or seq2seq (the paper's "
+                        f"encoder-decoder) (default: {shown.design})")
+    declared = {"design"}
+    for cls in sorted(set(DESIGNS.values()), key=lambda c: not isinstance(shown, c)):
+        add_options(p, cls, shown if isinstance(shown, cls) else None, skip=tuple(declared),
+                    only=("model", "well_formed") if cls.__name__ == "Seq2SeqConfig" else None)
+        declared |= set(cls.__dataclass_fields__)
 
 
 def _translator_config(args, preset):
     """The preset's translator config with the options given; an option of another design
     is refused."""
     from goalgebra.options import overrides
-    from goalgebra.pointer import PointerConfig
-    from goalgebra.seq2seq import Seq2SeqConfig
     from goalgebra.translator import DESIGNS
 
     design = getattr(args, "design", preset.translator.design)
     cls = DESIGNS[design]
-    given = {**overrides(args, PointerConfig), **overrides(args, Seq2SeqConfig)}
+    given = {k: v for c in set(DESIGNS.values()) for k, v in overrides(args, c).items()}
     wrong = sorted(set(given) - {f for f in cls.__dataclass_fields__})
     if wrong:
-        other = "the pointer designs (copy, mix)" if cls is Seq2SeqConfig else "seq2seq"
-        raise UsageError(f"--{wrong[0].replace('_', '-')} is an option of {other}, not of "
-                         f"--design {design}")
+        raise UsageError(f"--{wrong[0].replace('_', '-')} is not an option of --design "
+                         f"{design}")
     base = preset.translator if isinstance(preset.translator, cls) else cls()
     fields = {**{k: getattr(base, k) for k in cls.__dataclass_fields__}, **given,
               "design": design}
@@ -160,7 +157,7 @@ def _translator_config(args, preset):
 def _preset(args):
     from goalgebra.serial import PRESETS
 
-    return PRESETS[getattr(args, "preset", "best")]
+    return PRESETS[args.preset]
 
 
 def _serial_config(args):
@@ -177,11 +174,12 @@ def _serial_config(args):
                                finetune=tune, **overrides(args, SerialConfig))
 
 
-def _preset_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="best", choices=["best", "paper"],
-                   help="best: the pointer translator as measured best; paper: the paper's "
-                        "encoder-decoder and protocol (checks every 100 steps over 100 "
-                        "rollouts) (default: best)")
+def _preset_option(p: argparse.ArgumentParser, default: str = "best") -> None:
+    p.add_argument("--preset", default=default, choices=["best", "paper", "extended"],
+                   help="best: the pointer translator as measured best on the paper's "
+                        "experiment; paper: the paper's encoder-decoder and protocol (checks "
+                        "every 100 steps over 100 rollouts); extended: the phrase translator, "
+                        f"which reads or, not and several phrases (default: {default})")
 
 
 def _quiet(args):
@@ -255,8 +253,11 @@ def cmd_follow(args) -> None:
         if not os.path.exists(model):
             raise UsageError(f"no translator in {model}: make one with `goalgebra reproduce` "
                              "or `goalgebra finetune`, or pass --model DIR or --grammar-parser")
-        text, prob = _load_translator(model).translate(args.mission)
-        print(f"translated: {text} (probability {prob:.3f})")
+        translator = _load_translator(model)
+        translator.check_readable(args.mission)
+        text, prob = translator.translate(args.mission)
+        print(f"translated: {text} (probability {prob:.3f}; "
+              f"{translator.confidence(args.mission):.0%} of sampled readings agree)")
         expr = satisfiable(parse(text))
     values, room = _values(args)
     policy = ComposedPolicy(values, expr)
@@ -417,7 +418,9 @@ def cmd_plot(args) -> None:
 
 
 def cmd_translate(args) -> None:
-    text, prob = _load_translator(args.model).translate(args.mission)
+    translator = _load_translator(args.model)
+    translator.check_readable(args.mission)
+    text, prob = translator.translate(args.mission)
     print(f"{text}\t{prob:.4f}")
 
 
@@ -482,9 +485,9 @@ def _finetune_options(p: argparse.ArgumentParser) -> None:
     from goalgebra.serial import PRESETS
 
     p.add_argument("--mission", required=True, help="a mission in BabyAI's words")
-    _preset_option(p)
-    _translator_options(p, PRESETS["best"])
-    add_options(p, FinetuneConfig, PRESETS["best"].finetune)
+    _preset_option(p, default="extended")  # a translator for follow: the whole language
+    _translator_options(p, PRESETS["extended"])
+    add_options(p, FinetuneConfig, PRESETS["extended"].finetune)
     _value_options(p)
     p.add_argument("--from", dest="from_", metavar="MODEL_DIR",
                    help="continue from an earlier fine-tuned translator (tasks in series)")

@@ -23,6 +23,7 @@ MAX_TOKENS = {"conjunctive": 3, "extended": 9}
 FROZEN = ("none", "embeddings", "encoder", "lower")
 INITS = ("pretrained", "random")
 MAX_MISSION_CHARS = 500  # MiniLM reads 512 subwords at most
+CONFIDENCE_SAMPLES = 200
 
 
 class TranslatorError(ValueError):
@@ -227,6 +228,29 @@ class AlgebraDecoder:
     def to_text(self, seq: list[int]) -> str:
         """The expression text of a sequence (the end token dropped)."""
         return " ".join(self.tokens[t] for t in seq if t != self.end)
+
+    @torch.no_grad()
+    def confidence(self, mission: str, samples: int = CONFIDENCE_SAMPLES) -> float:
+        """The share of expressions sampled at temperature 1 (a fixed seed) whose goal set is
+        the greedy expression's: the probability of what would be acted on, summed over the
+        many sequences that read the same (for the phrase translator, "is" read as ``not`` in
+        "that is not red" changes nothing)."""
+        from goalgebra.algebra import AlgebraError, goal_mask
+
+        def mask(seq: list[int]) -> int:
+            try:
+                return goal_mask(self.to_text(seq))
+            except AlgebraError:
+                return -1
+        greedy = mask(self.sample(mission, greedy=True)[0])
+        seqs = self.sample(mission, samples, generator=torch.Generator().manual_seed(0))
+        return sum(mask(q) == greedy for q in seqs) / samples
+
+    def check_readable(self, mission: str) -> None:
+        """TranslatorError when the translator should not be trusted with ``mission``; these
+        designs read every mission into some expression, so only the mission's own limits
+        are checked (``phrase.py`` refuses words it cannot read)."""
+        check_mission(mission)
 
     @torch.no_grad()
     def translate(self, mission: str) -> tuple[str, float]:

@@ -57,6 +57,9 @@ class FinetuneConfig:
                                      "set alone decides)", minimum=0)
     solved_successes: int = setting(SOLVED_SUCCESSES, "successes per 100 rollouts a check needs",
                                     minimum=0)
+    solved_confidence: float = setting(0.0, "a check also needs this share of sampled "
+                                            "expressions to agree with the greedy one "
+                                            "(0: off)", minimum=0)
     rollouts: int = setting(50, "rollouts per env reward", minimum=1)
     num_distractors: int = setting(DISTRACTORS, "distractors in each room", minimum=0,
                                    flag="distractors")
@@ -85,6 +88,8 @@ def solved(translator: AlgebraDecoder, mission: str, truth: str | Expr, values: 
         expr = parse(text)
     except AlgebraError:
         return False, text, 0
+    if config.solved_confidence and translator.confidence(mission) < config.solved_confidence:
+        return False, text, 0  # right or not, a reading that rests on a guess is not done
     if config.solved_by == "equivalence" and config.check_episodes == 0:
         return equivalent(expr, truth), text, 0  # no rollouts wanted: the goal set decides
     episodes = rooms.run(ComposedPolicy(values, expr), truth, config.check_episodes, seed)

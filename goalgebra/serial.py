@@ -29,17 +29,19 @@ import torch
 from goalgebra import storage
 from goalgebra.algebra import (
     CONJUNCTIONS,
-    EXTENDED,
-    describe,
+    EXTENDED_TRAINING,
     equivalent,
+    extended_evaluation,
     mission_of,
     parse,
     reading_sets,
+    reword,
 )
 from goalgebra.decoding import AlgebraDecoder
 from goalgebra.env import CHECK_EPISODES
 from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer
 from goalgebra.options import setting, validate
+from goalgebra.phrase import PhraseConfig
 from goalgebra.pointer import PointerConfig
 from goalgebra.seq2seq import Seq2SeqConfig
 from goalgebra.translator import TranslatorConfig, build_translator, save_translator
@@ -53,9 +55,11 @@ class SerialConfig:
     trials: int = setting(10, "trials, each a shuffled order of the tasks", minimum=1)
     tasks: int = setting(len(CONJUNCTIONS), "conjunctions of the shuffled order to learn",
                          minimum=1)
-    extended_tasks: int = setting(5, "with the extended grammar: extended missions learned "
-                                     "after the conjunctions (the rest read zero-shot)",
+    extended_tasks: int = setting(len(EXTENDED_TRAINING), "with a translator of the whole "
+                                  "language: extended missions learned after the conjunctions",
                                   minimum=0)
+    read_extended: bool = setting(False, "read the 144 held-out extended missions after each "
+                                         "task")
     rehearsal: bool = setting(False, "each step also trains on one earlier task")
     seed: int = setting(0, "random seed of the trials' orders and models", minimum=0)
 
@@ -63,8 +67,9 @@ class SerialConfig:
         validate(self)
         if self.tasks > len(CONJUNCTIONS):
             raise ValueError(f"setting 'tasks' must be at most {len(CONJUNCTIONS)}")
-        if self.extended_tasks > len(EXTENDED):
-            raise ValueError(f"setting 'extended_tasks' must be at most {len(EXTENDED)}")
+        if self.extended_tasks > len(EXTENDED_TRAINING):
+            raise ValueError("setting 'extended_tasks' must be at most "
+                             f"{len(EXTENDED_TRAINING)}")
 
 
 PRESETS: dict[str, SerialConfig] = {
@@ -77,6 +82,11 @@ PRESETS: dict[str, SerialConfig] = {
         finetune=FinetuneConfig(lr=1e-4, entropy_bonus=0.01, check_every=100,
                                 solved_by="rollouts", check_episodes=CHECK_EPISODES,
                                 max_steps=300)),
+    # The whole language: the phrase translator, the 18 conjunctions then 6 extended missions.
+    # Solved needs the reading to be sure (90% of sampled readings agree), which teaches the
+    # words that only structure a mission ("pick", "the", "that is") to be skipped.
+    "extended": SerialConfig(translator=PhraseConfig(), read_extended=True,
+                             finetune=FinetuneConfig(solved_confidence=0.9)),
 }
 
 
@@ -103,10 +113,11 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
     optimizer = make_optimizer(translator, config.finetune)
     reads = reading_sets()
     series = [(mission_of(t), t) for t in order[:config.tasks]]
-    if config.translator.grammar == "extended":
-        series += [(describe(t), t) for t in EXTENDED[:config.extended_tasks]]
-        held_out = list(EXTENDED[config.extended_tasks:])
-        reads["extended_held_out"] = ([describe(t) for t in held_out], held_out)
+    if config.translator.grammar != "conjunctive":
+        series += [(reword(t, w), t) for t, w in EXTENDED_TRAINING[:config.extended_tasks]]
+    if config.read_extended:
+        held_out = extended_evaluation()
+        reads["extended_held_out"] = ([m for _, _, m, _ in held_out], [t for *_, t in held_out])
     record = {"trial": index, "seed": seed, "order": [t for _, t in series], "steps": [],
               "solved": [], "updates": [], "env_steps": [], "wall_s": [],
               **{name: [] for name in reads}}
@@ -255,7 +266,20 @@ def summarize(records: list[dict]) -> dict:
         "zero_shot_dips_per_trial": dips,
         **{f"{key}_mean": _mean_accuracy(records, key)
            for key in ("other_wordings", "synonyms", "extended_held_out")},
+        "extended_final_by_form": _extended_by(records, 0),
+        "extended_final_by_wording": _extended_by(records, 1),
     }
+
+
+def _extended_by(records: list[dict], field: int) -> dict[str, float] | None:
+    """Mean over trials of the final accuracy on the held-out extended missions, per form
+    (``field`` 0) or wording (1) of ``extended_evaluation``."""
+    if not records[0].get("extended_held_out"):
+        return None
+    keys = [row[field] for row in extended_evaluation()]
+    final = np.array([r["extended_held_out"][-1] for r in records], dtype=float)  # [trials, M]
+    return {k: round(float(final[:, [i for i, x in enumerate(keys) if x == k]].mean()), 3)
+            for k in dict.fromkeys(keys)}
 
 
 def _mean_accuracy(records: list[dict], key: str) -> list[float] | None:

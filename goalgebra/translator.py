@@ -26,12 +26,16 @@ import torch
 from goalgebra import storage
 from goalgebra.decoding import AlgebraDecoder, TranslatorError
 from goalgebra.options import from_dict
+from goalgebra.phrase import PhraseConfig, PhraseTranslator
 from goalgebra.pointer import READS, PointerConfig, PointerTranslator
 from goalgebra.seq2seq import Seq2SeqConfig, Seq2SeqTranslator, share_embeddings
 from goalgebra.storage import CheckpointError
 
-TranslatorConfig = PointerConfig | Seq2SeqConfig
-DESIGNS: dict[str, type] = {**{read: PointerConfig for read in READS}, "seq2seq": Seq2SeqConfig}
+TranslatorConfig = PointerConfig | PhraseConfig | Seq2SeqConfig
+DESIGNS: dict[str, type] = {**{read: PointerConfig for read in READS}, "phrase": PhraseConfig,
+                            "seq2seq": Seq2SeqConfig}
+_ON_MINILM = {PointerConfig: PointerTranslator, PhraseConfig: PhraseTranslator}
+"""The designs built around a (frozen) MiniLM encoder, and their translator classes."""
 META = "translator.json"
 DEFAULT_TRANSLATOR = os.path.join("runs", "translator")
 """Where ``finetune`` and ``reproduce`` leave the translator that ``follow`` uses by default."""
@@ -71,14 +75,14 @@ def build_translator(config: TranslatorConfig) -> AlgebraDecoder:
     architecture at random)."""
     from transformers import AutoTokenizer, BertConfig, BertModel
 
-    if isinstance(config, PointerConfig):
+    if type(config) in _ON_MINILM:
         path = minilm_path()
         tokenizer = hf(lambda: AutoTokenizer.from_pretrained(path), "the MiniLM tokenizer")
         encoder = hf(lambda: BertModel.from_pretrained(path, add_pooling_layer=False)
                      if config.init == "pretrained" else
                      BertModel(BertConfig.from_pretrained(path), add_pooling_layer=False),
                      "the MiniLM encoder")
-        return PointerTranslator(encoder, tokenizer, config)
+        return _ON_MINILM[type(config)](encoder, tokenizer, config)
     model, tokenizer = _seq2seq(config)
     return Seq2SeqTranslator(model, tokenizer, config)
 
@@ -122,7 +126,7 @@ def save_translator(translator: AlgebraDecoder, folder: str, history: list[dict]
     meta = {"config": dataclasses.asdict(translator.config), "history": history}
     with storage.new_version(folder, {"kind": "translator"}) as tmp:
         save_model(translator.model, os.path.join(tmp, "model.safetensors"))
-        architecture = translator.model.encoder if isinstance(translator, PointerTranslator) \
+        architecture = translator.model.encoder if type(translator.config) in _ON_MINILM \
             else translator.model
         architecture.config.save_pretrained(tmp)
         translator.tokenizer.save_pretrained(tmp)
@@ -170,10 +174,10 @@ def _rebuild(config: TranslatorConfig, path: str) -> AlgebraDecoder:
 
     what = f"the translator in {path}"
     tokenizer = hf(lambda: AutoTokenizer.from_pretrained(path), what)
-    if isinstance(config, PointerConfig):
+    if type(config) in _ON_MINILM:
         encoder = hf(lambda: BertModel(BertConfig.from_pretrained(path),
                                        add_pooling_layer=False), what)
-        return PointerTranslator(encoder, tokenizer, config)
+        return _ON_MINILM[type(config)](encoder, tokenizer, config)
     model = hf(lambda: AutoModelForSeq2SeqLM.from_config(AutoConfig.from_pretrained(path)),
                what)
     if config.model == "minilm":

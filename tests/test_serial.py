@@ -95,7 +95,7 @@ def test_serial_refuses_a_folder_of_another_configuration_and_bad_options(tmp_pa
     one_line_error(cli("serial", "--out", str(tmp_path)), "another configuration")
     one_line_error(cli("plot", str(tmp_path / "nothing")), "no finished trial")
     one_line_error(cli("serial", "--design", "seq2seq", "--end-prior", "1", "--out",
-                       str(tmp_path / "new")), "pointer designs")
+                       str(tmp_path / "new")), "not an option of --design seq2seq")
     one_line_error(cli("serial", "--tasks", "0", "--out", str(tmp_path / "new")),
                    "at least 1")
     one_line_error(cli("serial", "--tasks", "19", "--out", str(tmp_path / "new")),

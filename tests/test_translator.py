@@ -131,20 +131,30 @@ def test_finetune_translate_and_follow_cli_with_the_papers_model_path(tiny_t5_di
     assert "Traceback" not in followed.stderr
 
 
-def test_the_best_translator_is_made_by_a_plain_finetune_and_read_by_translate(tmp_path):
+def test_a_plain_finetune_makes_a_translator_of_the_whole_language(tmp_path):
+    """finetune's default preset is ``extended``: the phrase translator, read by translate and
+    follow on missions it was not trained on."""
     out = str(tmp_path / "best")
-    result = cli("finetune", "--mission", "pick up the green key", "--out", out, "--quiet")
+    result = cli("finetune", "--mission", "pick up a box that is not red", "--out", out,
+                 "--quiet")
     assert result.returncode == 0, result.stderr
     assert "solved in" in result.stdout and "not solved" not in result.stdout
+    assert json.loads(Path(out, "ckpt-000001", "translator.json").read_text())[
+        "config"]["design"] == "phrase"
     result = cli("translate", "--model", out, "pick up the green key")
     assert result.returncode == 0, result.stderr
     assert set(result.stdout.split("\t")[0].split(" and ")) == {"pickup_green", "pickup_key"}
+    result = cli("follow", "pick up a key that is not blue", "--model", out, "--seed", "1")
+    assert result.returncode == 0, result.stderr
+    assert "expression: pickup_key and not pickup_blue" in result.stdout
+    one_line_error(cli("follow", "pick up a red or blue key", "--model", out),
+                   "confidently")  # "or" was never trained on: 68% of readings agree
 
 
 @pytest.mark.parametrize("args, message", [
     (["finetune", "--update", "paper", "--mission", MISSION, "--out", "x"], "--design seq2seq"),
     (["finetune", "--design", "seq2seq", "--coverage", "1", "--mission", MISSION, "--out", "x"],
-     "--coverage is an option of the pointer designs"),
+     "--coverage is not an option of --design seq2seq"),
     (["finetune", "--mission", "pick up the pink ball", "--out", "x"], "unknown word 'pink'"),
     (["translate", "--model", "/no/such/folder", MISSION], "does not exist"),
     (["follow", MISSION, "--model", "/no/such/folder"], "no translator in /no/such/folder"),

@@ -1,0 +1,207 @@
+"""The phrase translator: word roles read as a union of noun phrases (the whole language)."""
+
+import collections
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from goalgebra.algebra import (
+    CONJUNCTIONS,
+    EXTENDED_FORMS,
+    EXTENDED_TRAINING,
+    EXTENDED_WORDINGS,
+    equivalent,
+    extended_evaluation,
+    goal_mask,
+    parse,
+    parse_mission,
+    reading_sets,
+)
+from goalgebra.decoding import TranslatorError
+from goalgebra.phrase import BREAK, NOT, ROLES, SKIP, PhraseConfig, PhraseTranslator, read_roles
+from goalgebra.serial import accuracy
+
+R = {name.removeprefix("pickup_"): i for i, name in enumerate(ROLES)}
+
+
+@pytest.mark.parametrize("roles, truth", [
+    # "pick up the red ball"
+    ([SKIP, SKIP, BREAK, R["red"], R["ball"]], "pickup_red and pickup_ball"),
+    # "pick up a ball that is not red": the type, then an excluded colour
+    ([BREAK, R["ball"], SKIP, SKIP, NOT, R["red"]], "pickup_ball and not pickup_red"),
+    # "... neither red nor blue": everything after not is excluded
+    ([BREAK, R["key"], NOT, R["red"], NOT, R["blue"]],
+     "pickup_key and not pickup_red and not pickup_blue"),
+    # "a red or blue key": colours listed in one phrase are a disjunction
+    ([BREAK, R["red"], SKIP, R["blue"], R["key"]], "(pickup_red or pickup_blue) and pickup_key"),
+    # "a green ball or a yellow box": a break starts a second phrase
+    ([BREAK, R["green"], R["ball"], SKIP, BREAK, R["yellow"], R["box"]],
+     "pickup_green and pickup_ball or pickup_yellow and pickup_box"),
+    # "any green ball or any yellow box" with "any" skipped: a colour after a type
+    ([SKIP, R["green"], R["ball"], SKIP, SKIP, R["yellow"], R["box"]],
+     "pickup_green and pickup_ball or pickup_yellow and pickup_box"),
+    # "anything that is not a box": a break right after not does not end the phrase
+    ([SKIP, SKIP, SKIP, NOT, BREAK, R["box"]], "pickup_ball or pickup_key"),
+    # "a red ball or a key": the second phrase names only a type
+    ([BREAK, R["red"], R["ball"], SKIP, BREAK, R["key"]],
+     "pickup_red and pickup_ball or pickup_key"),
+    # "a ball that is not red or a blue key": a break after an exclusion ends it
+    ([BREAK, R["ball"], SKIP, SKIP, NOT, R["red"], SKIP, BREAK, R["blue"], R["key"]],
+     "pickup_ball and not pickup_red or pickup_blue and pickup_key"),
+    # "a purple object", and a mission naming nothing (any object)
+    ([BREAK, R["purple"], SKIP], "pickup_purple"),
+    ([SKIP, SKIP], "pickup_box or pickup_ball or pickup_key"),
+])
+def test_roles_read_as_a_union_of_phrases(roles, truth):
+    """Expected goal sets written by hand from the English."""
+    assert equivalent(parse(read_roles(roles)), truth)
+
+
+@given(st.lists(st.integers(0, len(ROLES) - 1), max_size=60))
+@settings(max_examples=300, deadline=None)
+def test_every_sequence_of_roles_is_a_well_formed_expression(roles):
+    parse(read_roles(roles))
+
+
+def test_the_extended_evaluation_set_is_fixed_held_out_and_covers_every_form():
+    first, again = extended_evaluation(), extended_evaluation()
+    assert first == again
+    truths = {t for _, _, _, t in first}
+    assert len(truths) >= 40
+    assert collections.Counter(f for f, _, _, _ in first).keys() == set(EXTENDED_FORMS)
+    trained = {goal_mask(t) for t in [t for t, _ in EXTENDED_TRAINING] + list(CONJUNCTIONS)}
+    assert not {goal_mask(t) for t in truths} & trained
+    for truth in truths:  # each goal set in every wording
+        assert {w for _, w, _, t in first if t == truth} == set(EXTENDED_WORDINGS)
+    for _, wording, mission, truth in first:  # the mission grammar, an independent reader
+        if wording != "any":
+            text = mission.replace("grab ", "pick up ", 1)
+            assert equivalent(parse_mission(text), truth), mission
+    assert ("object / any", "any", "pick up any key", "pickup_key") in first
+    assert any(m == "pick up anything that is not a key" for _, _, m, _ in first)
+
+
+@pytest.fixture(scope="module")
+def tiny(tokenizer):
+    """A phrase translator on a tiny random BERT with MiniLM's vocabulary."""
+    from transformers import BertConfig, BertModel
+
+    torch.manual_seed(0)
+    bert = BertModel(BertConfig(vocab_size=tokenizer.vocab_size, hidden_size=32,
+                                num_hidden_layers=1, num_attention_heads=2,
+                                intermediate_size=64), add_pooling_layer=False)
+    return PhraseTranslator(bert, tokenizer, PhraseConfig(init="random"))
+
+
+@given(st.lists(st.sampled_from(["pick", "up", "a", "the", "red", "ball", "not", "or", "any",
+                                 "neither", "nor", "key", "object", "that", "is", "grey",
+                                 "violet", ","]), min_size=1, max_size=20))
+@settings(max_examples=40, deadline=None)
+def test_a_tiny_translator_never_emits_an_ill_formed_expression(tiny, words):
+    mission = " ".join(words)
+    seqs, logp, _ = tiny.sample_scored(mission, 4, generator=torch.Generator().manual_seed(0))
+    for seq in seqs:
+        parse(tiny.to_text(seq))
+    torch.testing.assert_close(logp, tiny.log_prob(mission, seqs)[0])
+
+
+@pytest.mark.parametrize("mission, message", [
+    ("pick up the chartreuse ball", "unknown word 'chartreuse'"),
+    ("", "empty mission"),
+    ("pick up the red ball " * 2500, "mission too long"),
+    ("pick up the \udcff ball", "not valid UTF-8"),
+])
+def test_missions_it_cannot_read_are_refused_in_one_line(tiny, mission, message):
+    with pytest.raises(TranslatorError, match=message) as error:
+        tiny.check_readable(mission)
+    assert "\n" not in str(error.value) and len(str(error.value)) < 300
+
+
+def test_a_mission_read_without_confidence_is_refused(encoder):
+    """Pretrained, untrained: "orange" lies about as near yellow as purple and red, so fewer
+    than half the sampled readings agree; "green" is its own word."""
+    tr = PhraseTranslator(*encoder, PhraseConfig(min_confidence=0.5))
+    assert tr.confidence("pick up the orange ball") < 0.5
+    with pytest.raises(TranslatorError, match="'pick up the orange ball' confidently"):
+        tr.check_readable("pick up the orange ball")
+    assert tr.confidence("pick up the green box") > 0.8
+    tr.check_readable("pick up the green box")
+    assert tr.translate("pick up the violet ball")[0] == "pickup_purple and pickup_ball"
+
+
+def test_solved_can_ask_for_a_confident_reading(encoder):
+    """With ``solved_confidence`` a task already read right is trained until 90% of sampled
+    readings agree; the words it learns to skip carry to the next mission (0 steps)."""
+    from goalgebra.exact import ExactValues
+    from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer
+
+    torch.manual_seed(0)
+    tr = PhraseTranslator(*encoder, PhraseConfig())
+    mission, truth = "pick up any ball that is not red", "pickup_ball and not pickup_red"
+    assert equivalent(parse(tr.translate(mission)[0]), truth)
+    assert tr.confidence(mission) < 0.9
+    config = FinetuneConfig(solved_confidence=0.9, seed=0)
+    optimizer = make_optimizer(tr, config)
+    result = finetune(tr, optimizer, mission, truth, ExactValues(), config, log=lambda _: None)
+    assert result["solved"] and result["steps"] > 0 and tr.confidence(mission) >= 0.9
+    result = finetune(tr, optimizer, "pick up any key that is not blue",
+                      "pickup_key and not pickup_blue", ExactValues(), config,
+                      log=lambda _: None)
+    assert result["solved"] and result["steps"] == 0
+
+
+def test_fine_tuning_teaches_a_word_it_misread(encoder):
+    """"except" starts closer to nothing than to "not": fine-tuning on one mission with logic
+    feedback teaches it, and the lesson carries to a mission not trained on."""
+    from goalgebra.exact import ExactValues
+    from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer
+
+    torch.manual_seed(0)
+    tr = PhraseTranslator(*encoder, PhraseConfig())
+    mission, truth = "pick up a ball except red", "pickup_ball and not pickup_red"
+    other, other_truth = "pick up a key except blue", "pickup_key and not pickup_blue"
+    assert not equivalent(parse(tr.translate(mission)[0]), truth)
+    assert not equivalent(parse(tr.translate(other)[0]), other_truth)
+    config = FinetuneConfig(max_steps=150, seed=0)
+    result = finetune(tr, make_optimizer(tr, config), mission, truth, ExactValues(), config,
+                      log=lambda _: None)
+    assert result["solved"] and result["steps"] > 0
+    assert equivalent(parse(tr.translate(other)[0]), other_truth)
+    missions, truths = reading_sets()["zero_shot"]  # and nothing else was unlearned
+    assert all(accuracy(tr, missions, truths))
+
+
+def test_follow_reads_the_whole_language_and_refuses_what_it_cannot_read(encoder, tmp_path):
+    from goalgebra.translator import load_translator, save_translator
+    from tests.conftest import cli, one_line_error
+
+    folder = str(tmp_path / "phrase")
+    save_translator(PhraseTranslator(*encoder, PhraseConfig(min_confidence=0.5)), folder,
+                    history=[])
+    assert load_translator(folder)[0].translate("pick up a red or blue key")[0] == \
+        "(pickup_red or pickup_blue) and pickup_key"
+    result = cli("follow", "pick up any ball that is not red", "--model", folder,
+                 "--distractors", "4", "--seed", "3")
+    assert result.returncode == 0, result.stderr
+    assert "expression: pickup_ball and not pickup_red" in result.stdout
+    assert "result:     success" in result.stdout
+    for mission, message in [("pick up the chartreuse ball", "unknown word 'chartreuse'"),
+                             ("pick up the orange ball", "confidently"),  # < 50% agree
+                             ("pick up the red ball " * 2500, "mission too long"),
+                             ("", "empty mission")]:
+        one_line_error(cli("follow", mission, "--model", folder), message)
+
+
+def test_a_word_reads_only_as_the_primitives_its_embedding_is_near(encoder):
+    """"nor" cannot stand in for "yellow" (a swap that reads the same goal set in "neither grey
+    nor yellow" and would unlearn "yellow" everywhere else); "violet" can be purple."""
+    tr = PhraseTranslator(*encoder, PhraseConfig())
+    words = tr.tokenizer.tokenize("pick up a box that is neither grey nor yellow violet")
+    logp = tr.role_log_probs("pick up a box that is neither grey nor yellow violet")
+    yellow, purple = ROLES.index("pickup_yellow"), ROLES.index("pickup_purple")
+    assert logp[words.index("nor"), yellow] == float("-inf")
+    assert logp[words.index("yellow"), yellow] > -1
+    assert logp[words.index("violet"), purple] > float("-inf")
+    assert torch.isfinite(logp[:, SKIP]).all() and torch.isfinite(logp[:, NOT]).all()
