@@ -59,6 +59,9 @@ class ReproduceConfig:
     baseline_tasks: int = setting(4, "Fig. 3f: tasks in series for the baseline", minimum=1)
     baseline_max_steps: int = setting(4_000, "Fig. 3f: the baseline's step cap per task (the "
                                              "paper's: 20,000)", minimum=1)
+    extended_trials: int = setting(1, "trials of the phrase translator on the whole language "
+                                      "(18 conjunctions, then 6 extended missions; logic "
+                                      "feedback)", minimum=0)
     seed: int = setting(0, "random seed", minimum=0)
 
     def __post_init__(self):
@@ -71,7 +74,7 @@ PRESETS: dict[str, ReproduceConfig] = {
                              distractors=(1, 4), control_tasks=18, control_max_steps=300,
                              control_check_every=100, difficulty_trials=10,
                              difficulty_max_steps=300, baseline_trials=10, baseline_tasks=18,
-                             baseline_max_steps=20_000),
+                             baseline_max_steps=20_000, extended_trials=5),
 }
 
 
@@ -107,6 +110,9 @@ def grid(config: ReproduceConfig) -> list[Setting]:
                     values = "exact" if feedback == "logic" or config.values == "exact" \
                         else f"d{d}"
                     out.append(Setting(f"{design}-{init}-{feedback}-d{d}", serial, values))
+    if config.extended_trials:
+        out.append(Setting("extended-pretrained-logic-d1", dataclasses.replace(
+            SERIAL["extended"], trials=config.extended_trials, seed=config.seed), "exact"))
     return out
 
 
@@ -280,7 +286,7 @@ def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack
         check_config(s.config, folder)
         storage.write_json(os.path.join(folder, "config.json"), dataclasses.asdict(s.config))
         done = {r["trial"] for r in load_trials(folder)}
-        save_first = s.name.startswith("best-pretrained-logic")  # the translator follow uses
+        save_first = s.name.startswith(("best-pretrained-logic", "extended"))  # for follow
         cost = s.config.tasks * (s.config.finetune.max_steps if s.name.startswith("control")
                                  else 5) * (2 if s.config.finetune.feedback == "env" else 1)
         for i in range(s.config.trials):
@@ -334,12 +340,15 @@ def _baseline_jobs(config: ReproduceConfig, out: str, locks: ExitStack,
 
 
 def _leave_translator(out: str, home: str | None) -> None:
-    """Put the best pretrained translator (trial 0 after all 18 tasks) where ``follow`` looks
-    by default, unless one is there already."""
+    """Put the translator of the whole language (trial 0 of the phrase translator after its
+    24 tasks) or, without it, the best pretrained one (trial 0 after the 18 conjunctions)
+    where ``follow`` looks by default, unless one is there already."""
     from goalgebra.translator import DEFAULT_TRANSLATOR, load_translator, save_translator
 
     home = home or DEFAULT_TRANSLATOR
-    source = os.path.join(out, "serial", "best-pretrained-logic-d1", "trial-0")
-    if storage.has_version(source) and not storage.has_version(home):
+    sources = [os.path.join(out, "serial", name, "trial-0")
+               for name in ("extended-pretrained-logic-d1", "best-pretrained-logic-d1")]
+    source = next((s for s in sources if storage.has_version(s)), None)
+    if source and not storage.has_version(home):
         translator, meta = load_translator(source)
         save_translator(translator, home, meta.get("history", []))

@@ -68,7 +68,8 @@ FIG3_PANELS = [
     ("e", "pretraining, 4 distractors, env feedback", [("pretrained", "env", 4),
                                                         ("random", "env", 4)]),
 ]
-DESIGN_LABELS = {"best": "pointer (best)", "control": "encoder-decoder (paper's)"}
+DESIGN_LABELS = {"best": "pointer (best)", "control": "encoder-decoder (paper's)",
+                 "extended": "phrase (whole language)"}
 
 
 def _steps(folder: str) -> np.ndarray | None:

@@ -87,7 +87,7 @@ def setting_of(folder: str) -> dict:
                 "distractors": config["baseline"]["num_distractors"]}
     translator, tune = config["translator"], config["finetune"]
     name = os.path.basename(os.path.normpath(folder))
-    design = name.split("-")[0] if name.split("-")[0] in ("best", "control") \
+    design = name.split("-")[0] if name.split("-")[0] in ("best", "control", "extended") \
         else translator["design"]
     return {"design": design, "init": translator["init"],
             "feedback": tune["feedback"], "distractors": tune["num_distractors"]}

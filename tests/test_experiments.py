@@ -16,8 +16,11 @@ def test_the_presets_hold_the_documented_settings():
     assert (paper.baseline_trials, paper.baseline_tasks, paper.baseline_max_steps) == \
         (10, 18, 20_000)
     settings = grid(paper)
-    assert len(settings) == 2 * 2 * 2 * 2  # design x init x feedback x distractors
-    by_name = {s.name: s for s in settings}
+    assert len(settings) == 2 * 2 * 2 * 2 + 1  # design x init x feedback x distractors, and
+    by_name = {s.name: s for s in settings}  # the whole language's phrase translator
+    extended = by_name["extended-pretrained-logic-d1"].config
+    assert extended.translator.design == "phrase" and extended.trials == 5
+    assert extended.extended_tasks == 6 and extended.read_extended
     assert by_name["best-pretrained-env-d4"].values == "d4"  # env feedback: learned values
     assert by_name["control-random-logic-d1"].values == "exact"  # logic needs none
     control = by_name["control-pretrained-env-d1"].config
@@ -31,7 +34,7 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
                              control_check_every=1, inits=("pretrained",),
                              feedbacks=("logic",), values="exact", difficulty_trials=1,
                              difficulty_max_steps=2, baseline_trials=1, baseline_tasks=1,
-                             baseline_max_steps=40)
+                             baseline_max_steps=40, extended_trials=0)
     config = dataclasses.replace(config, trials=1)
     out = str(tmp_path / "out")
     lines = []
