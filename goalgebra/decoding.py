@@ -87,7 +87,7 @@ def well_formed_next(tokens: tuple[str, ...], prefix: list[int], max_tokens: int
     return allowed
 
 
-def _entropy(logp: torch.Tensor) -> torch.Tensor:
+def entropy_of(logp: torch.Tensor) -> torch.Tensor:
     """Entropy of each row of log-probabilities; masked tokens (-inf) count 0, not nan."""
     return -(logp.exp() * logp.clamp(min=-1e9)).sum(-1)
 
@@ -201,7 +201,7 @@ class AlgebraDecoder:
                 picks = torch.multinomial(logp.detach().exp(), 1, generator=generator)[:, 0]
             rows = torch.tensor(live, device=self.device)
             logp_total = logp_total.index_add(0, rows, logp.gather(1, picks[:, None])[:, 0])
-            entropy_total = entropy_total.index_add(0, rows, _entropy(logp))
+            entropy_total = entropy_total.index_add(0, rows, entropy_of(logp))
             for i, t in zip(live, picks.tolist(), strict=True):
                 seqs[i].append(t)
                 done[i] = t == self.end
@@ -218,7 +218,7 @@ class AlgebraDecoder:
         chosen = torch.tensor([seq[t] for seq in seqs for t in range(len(seq))],
                               device=self.device)
         step_logp = logp.gather(1, chosen[:, None]).squeeze(1)
-        step_entropy = _entropy(logp)
+        step_entropy = entropy_of(logp)
         owner = torch.tensor([k for k, seq in enumerate(seqs) for _ in seq], device=self.device)
         total = torch.zeros(len(seqs), device=self.device).index_add(0, owner, step_logp)
         lengths = torch.tensor([len(seq) for seq in seqs], device=self.device).clamp(min=1)

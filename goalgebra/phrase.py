@@ -50,7 +50,7 @@ from goalgebra.algebra import (
     conjunction,
     disjunction,
 )
-from goalgebra.decoding import INITS, AlgebraDecoder, TranslatorError, _entropy, check_mission
+from goalgebra.decoding import INITS, AlgebraDecoder, TranslatorError, check_mission, entropy_of
 from goalgebra.options import setting, validate
 
 ROLES: tuple[str, ...] = PRIMITIVES + ("not", "break", "skip")
@@ -67,10 +67,12 @@ class PhraseConfig:
     design: str = setting("phrase", "translator design", choices=("phrase",))
     init: str = setting("pretrained", "pretrained weights or the same architecture at "
                                       "random", choices=INITS)
-    primitive_threshold: float = setting(0.3, "phrase: initial cosine a word needs to be read "
-                                              "as a primitive")
-    not_threshold: float = setting(0.3, "phrase: initial cosine to 'not' to be read as not")
-    break_threshold: float = setting(0.6, "phrase: initial cosine to 'a' to start a phrase")
+    primitive_threshold: float = setting(0.3, "phrase: cosine to a primitive's word past which "
+                                              "a word may read as that primitive")
+    not_threshold: float = setting(0.3, "phrase: cosine to 'not' past which a word leans to "
+                                        "not")
+    break_threshold: float = setting(0.6, "phrase: cosine to 'a' past which a word leans to "
+                                          "starting a phrase")
     min_confidence: float = setting(0.8, "phrase: refuse a mission when fewer sampled readings "
                                          "agree with the likeliest", minimum=0)
 
@@ -207,7 +209,7 @@ class PhraseTranslator(AlgebraDecoder):
             picks = torch.multinomial(logp.detach().exp(), n, replacement=True,
                                       generator=generator).T  # [n, T]
         chosen = logp.gather(1, picks.T).T  # [n, T]
-        entropy = _entropy(logp).mean().expand(n)
+        entropy = entropy_of(logp).mean().expand(n)
         return picks.tolist(), chosen.sum(1), entropy
 
     def log_prob(self, mission: str, seqs: list[list[int]],
@@ -217,7 +219,7 @@ class PhraseTranslator(AlgebraDecoder):
         if picks.shape[1:] != (logp.shape[0],):
             raise TranslatorError("a role sequence must give one role per word of the mission")
         chosen = logp.gather(1, picks.T).T
-        return chosen.sum(1), _entropy(logp).mean().expand(len(seqs))
+        return chosen.sum(1), entropy_of(logp).mean().expand(len(seqs))
 
     def to_text(self, seq: list[int]) -> str:
         return read_roles(seq)
