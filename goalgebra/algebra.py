@@ -309,17 +309,21 @@ class Phrase:
         # "a ball that is not red" reads as "ball and not red": type first when negated
         return conjunction(*(parts[::-1] if len(self.colors) >= 4 else parts))
 
-    def words(self, article: str) -> str:
-        nouns = " or ".join(self.types) if len(self.types) < len(TYPES) else "object"
-        negation = ""
-        adjectives = ""
+    def colour_words(self) -> tuple[str, str]:
+        """The colours as adjectives ("red or blue ") or, when four or more are accepted, as a
+        negation (" that is not red"); the other of the two is empty."""
         if 4 <= len(self.colors) < len(COLORS):
             missing = [c for c in COLORS if c not in self.colors]
-            negation = (f" that is not {missing[0]}" if len(missing) == 1
+            return "", (f" that is not {missing[0]}" if len(missing) == 1
                         else f" that is neither {missing[0]} nor {missing[1]}")
-        elif len(self.colors) < 4:
+        if len(self.colors) < 4:
             *head, last = self.colors
-            adjectives = f"{', '.join(head)} or {last} " if head else f"{last} "
+            return (f"{', '.join(head)} or {last} " if head else f"{last} "), ""
+        return "", ""
+
+    def words(self, article: str) -> str:
+        nouns = " or ".join(self.types) if len(self.types) < len(TYPES) else "object"
+        adjectives, negation = self.colour_words()
         if article == "a" and not adjectives and nouns.startswith("object"):
             article = "an"
         return f"{article} {adjectives}{nouns}{negation}"
@@ -498,14 +502,7 @@ EXTENDED_WORDINGS = ("describe", "grab", "any")
 def _any_words(p: Phrase) -> str:
     """A phrase in the ``any`` wording: "any red or blue key", "any ball that is not red",
     "any red object that is not a box", "anything that is not a key", "anything"."""
-    adjectives, negation = "", ""
-    if 4 <= len(p.colors) < len(COLORS):
-        missing = [c for c in COLORS if c not in p.colors]
-        negation = (f" that is not {missing[0]}" if len(missing) == 1
-                    else f" that is neither {missing[0]} nor {missing[1]}")
-    elif len(p.colors) < 4:
-        *head, last = p.colors
-        adjectives = f"{', '.join(head)} or {last} " if head else f"{last} "
+    adjectives, negation = p.colour_words()
     noun = p.types[0] if len(p.types) == 1 else "object"
     if len(p.types) == 2:
         if negation:  # not worded in this style: the noun phrase of ``describe``
