@@ -22,9 +22,7 @@ def plot_serial(runs: list[str], out: str) -> None:
     fig, (zero_ax, other_ax, synonym_ax, steps_ax) = plt.subplots(1, 4, figsize=(18, 3.8))
     rows = ["run,tasks_learned,zero_shot_mean,other_wordings_mean,synonyms_mean,steps_mean"]
     for run in runs:
-        records = load_trials(run)
-        if not records:
-            raise ValueError(f"{run} holds no finished trial (no trials.jsonl)")
+        records = load_trials(run, required=True)
         zero = np.array([[np.mean(z) for z in r["zero_shot"]] for r in records]).mean(0)
         other = np.array([[np.mean(z) for z in r["other_wordings"]] for r in records]).mean(0)
         synonyms = (np.array([[np.mean(z) for z in r["synonyms"]] for r in records]).mean(0)

@@ -97,9 +97,7 @@ def transfer_row(folder: str) -> dict:
     """One setting's headline numbers from its trials."""
     from goalgebra.serial import load_trials
 
-    records = load_trials(folder)
-    if not records:
-        raise ValueError(f"{folder} holds no finished trial (no trials.jsonl)")
+    records = load_trials(folder, required=True)
     steps = np.array([r["steps"] for r in records], dtype=float)
     row = {"folder": folder, **setting_of(folder), "trials": len(records),
            "task1_steps": float(steps[:, 0].mean()),

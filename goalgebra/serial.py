@@ -214,14 +214,19 @@ def add_trial(out: str, record: dict) -> None:
     write_csv(out, load_trials(out))
 
 
-def load_trials(out: str) -> list[dict]:
-    """The finished trials of a folder, by trial index (a repeated index keeps the first)."""
+def load_trials(out: str, required: bool = False) -> list[dict]:
+    """The finished trials of a folder, by trial index (a repeated index keeps the first);
+    with ``required``, a folder without any is an error."""
     records: dict[int, dict] = {}
     for r in storage.read_jsonl(os.path.join(out, "trials.jsonl")):
         if not isinstance(r.get("trial"), int) or not isinstance(r.get("steps"), list):
             raise storage.CheckpointError(f"{out}/trials.jsonl holds a record that is not a "
                                           "trial")
         records.setdefault(r["trial"], r)
+    if required and not records:
+        raise ValueError(f"{out} holds no finished trial"
+                         + ("" if os.path.exists(os.path.join(out, "trials.jsonl"))
+                            else " (no trials.jsonl)"))
     return [records[k] for k in sorted(records)]
 
 

@@ -33,6 +33,8 @@ class CheckpointError(RuntimeError):
 
 def first_line(error: BaseException) -> str:
     """The first line of an error's message (libraries' messages run to many lines)."""
+    if isinstance(error, KeyError) and error.args:  # str() of a KeyError is the bare key
+        return f"missing entry {error.args[0]!r}"
     text = str(error).strip()
     return text.splitlines()[0] if text else type(error).__name__
 

@@ -25,3 +25,11 @@ def test_plot_draws_a_run_and_writes_the_numbers_behind_it(tmp_path):
 
 def test_plot_refuses_a_folder_without_trials(tmp_path):
     one_line_error(cli("plot", str(tmp_path)), "no finished trial")
+
+
+def test_plot_of_a_folder_whose_only_trial_is_torn_says_so(tmp_path):
+    (tmp_path / "trials.jsonl").write_text('{"trial": 0, "steps": [1')  # a full disk's cut
+    result = cli("plot", str(tmp_path))
+    warning, error = result.stderr.strip().splitlines()  # the dropped line, then the refusal
+    assert result.returncode == 2 and "line 1 is incomplete" in warning
+    assert error.endswith("holds no finished trial")

@@ -117,3 +117,9 @@ def test_a_second_writer_is_refused_naming_the_first(tmp_path):
 def test_write_atomic_into_a_missing_folder_is_one_line(tmp_path):
     with pytest.raises(CheckpointError, match="cannot write"):
         storage.write_atomic(str(tmp_path / "no" / "file.json"), "{}")
+
+
+def test_first_line_names_a_missing_entry_and_cuts_long_messages():
+    assert storage.first_line(KeyError("rng")) == "missing entry 'rng'"
+    assert storage.first_line(ValueError("one\ntwo")) == "one"
+    assert storage.first_line(RuntimeError("")) == "RuntimeError"
