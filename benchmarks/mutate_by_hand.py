@@ -1,0 +1,185 @@
+"""Hand-made mutants of the core modules, each run against the tests that should catch it.
+
+Each mutant replaces one exact piece of source (found exactly once) by a wrong one, runs
+its test files with ``pytest -x`` and restores the file: "killed" when a test fails,
+"survived" when all pass. Run it in a copy of the repository, never in a working tree you
+are editing (a kill mid-run leaves one file mutated):
+
+    git clone -q . /tmp/mut && cd /tmp/mut && ../path/to/.venv/bin/python \\
+        benchmarks/mutate_by_hand.py [--only PREFIX] [--out mutants.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+ENV, EXACT = "goalgebra/env.py", "goalgebra/exact.py"
+VALUES, DQN = "goalgebra/values.py", "goalgebra/dqn.py"
+FINETUNE, SERIAL = "goalgebra/finetune.py", "goalgebra/serial.py"
+T_ENV = ["tests/test_env.py", "tests/test_rollout.py", "tests/test_exact.py"]
+T_EXACT = ["tests/test_exact.py", "tests/test_rollout.py"]
+T_VALUES = ["tests/test_exact.py", "tests/test_rollout.py", "tests/test_feedback.py"]
+T_DQN = ["tests/test_dqn.py"]
+T_SOLVED = ["tests/test_finetune.py", "tests/test_phrase.py"]
+T_SERIAL = ["tests/test_serial.py"]
+
+# (name, file, original, mutant, tests)
+MUTANTS = [
+    ("values: NOT without Q_MIN", VALUES, 'q["MAX"] + q["MIN"] - compose(arg, q)',
+     'q["MAX"] - compose(arg, q)', T_VALUES),
+    ("values: AND as max", VALUES, "return torch.minimum(compose(left, q), compose(right, q))",
+     "return torch.maximum(compose(left, q), compose(right, q))", T_VALUES),
+    ("values: OR as min", VALUES, "return torch.maximum(compose(left, q), compose(right, q))",
+     "return torch.minimum(compose(left, q), compose(right, q))", T_VALUES),
+    ("values: goal mask inverted", VALUES, "q.masked_fill(~present[:, :, None]",
+     "q.masked_fill(present[:, :, None]", T_VALUES),
+    ("values: no goal mask", VALUES,
+     'masked = q.masked_fill(~present[:, :, None], float("-inf"))', "masked = q", T_VALUES),
+    ("values: min over goals", VALUES, "masked.amax(dim=1).argmax(dim=1)",
+     "masked.amin(dim=1).argmax(dim=1)", T_VALUES),
+    ("exact: undiscounted return counts the last step", EXACT,
+     "return rewards.step * (steps - 1) + terminal_reward",
+     "return rewards.step * steps + terminal_reward", T_EXACT),
+    ("exact: pickup in front takes 2 steps", EXACT, "np.where(face.T[in_front], 1.0, np.inf)",
+     "np.where(face.T[in_front], 2.0, np.inf)", T_EXACT),
+    ("exact: staying costs one step less", EXACT, "np.repeat((d + 2)[:, None, :]",
+     "np.repeat((d + 1)[:, None, :]", T_EXACT),
+    ("exact: left turn as right", EXACT, "steps[:, LEFT] = d[left] + 2",
+     "steps[:, LEFT] = d[right] + 2", T_EXACT),
+    ("exact: forward into the agent's own cell's freedom", EXACT,
+     "forward = np.where(free[:, front], ahead", "forward = np.where(free[:, cell], ahead",
+     T_EXACT),
+    ("exact: moves cost nothing", EXACT, "np.minimum(dist, 1 + best)",
+     "np.minimum(dist, best)", T_EXACT),
+    ("exact: own goal inverted", EXACT,
+     "terminal = np.where(own, task_rewards[g][None, :, None], self.rewards.rbar_min)",
+     "terminal = np.where(~own, task_rewards[g][None, :, None], self.rewards.rbar_min)", T_EXACT),
+    ("exact: worst object instead of best", EXACT,
+     "terminal[:, :, None, :], self.rewards).max(axis=-1)",
+     "terminal[:, :, None, :], self.rewards).min(axis=-1)", T_EXACT),
+    ("exact: primitives take MIN where they accept", EXACT,
+     "np.where(self._primitive_masks, q_max[:, None], q_min[:, None])",
+     "np.where(self._primitive_masks, q_min[:, None], q_max[:, None])", T_EXACT),
+    ("exact: discounted terminal reward undiscounted", EXACT,
+     "+ disc * terminal_reward", "+ terminal_reward", T_EXACT),
+    ("exact: never ending not considered", EXACT, "np.where(ends_now, q, np.maximum(q, endless))",
+     "q", T_EXACT),
+    ("exact: y moves by the x direction", EXACT, "fy = np.clip(ys + _DIRS[ds, 1]",
+     "fy = np.clip(ys + _DIRS[ds, 0]", T_EXACT),
+    ("env: success rewarded as failure", ENV, "            reward = self.rewards.success",
+     "            reward = self.rewards.failure", T_ENV),
+    ("env: acceptance test without the bit mask", ENV, "elif self._accepted >> goal & 1:",
+     "elif self._accepted >> goal:", T_ENV),
+    ("env: a pickup does not end the episode", ENV, "terminated = goal != NO_GOAL",
+     "terminated = False", T_ENV),
+    ("env: the target always the first accepted kind", ENV,
+     "kinds = [accepted[self._rand_int(0, len(accepted))]]", "kinds = [accepted[0]]", T_ENV),
+    ("env: any pickup reported a success", ENV,
+     '"success": goal != NO_GOAL and bool(self._accepted >> goal & 1)',
+     '"success": goal != NO_GOAL', T_ENV),
+    ("env: one distractor fewer", ENV, "for _ in range(self.num_distractors)]",
+     "for _ in range(self.num_distractors - 1)]", T_ENV),
+    ("env: one reachable object is enough", ENV,
+     "return all(around(1 << int(i)) & reached", "return any(around(1 << int(i)) & reached",
+     T_ENV),
+    ("env: the agent's direction not observed", ENV,
+     'COLOR_TO_IDX["red"], self.agent_dir)', 'COLOR_TO_IDX["red"], 0)', T_ENV),
+    ("env: success reward 2 -> 1", ENV, "success: float = 2.0", "success: float = 1.0", T_ENV),
+    ("env: step reward -0.1 -> -0.2", ENV, "step: float = -0.1", "step: float = -0.2", T_ENV),
+    ("env: episodes of 40 steps", ENV, "MAX_STEPS = 50", "MAX_STEPS = 40", T_ENV),
+    ("solved: 95 of 100 -> 50", ENV, "CHECK_EPISODES, SOLVED_SUCCESSES = 100, 95",
+     "CHECK_EPISODES, SOLVED_SUCCESSES = 100, 50", T_SOLVED),
+    ("solved: strictly more than needed", FINETUNE, "return wins >= needed, text, wins",
+     "return wins > needed, text, wins", T_SOLVED),
+    ("solved: always solved by equivalence", FINETUNE,
+     "return equivalent(expr, truth), text, 0", "return True, text, 0", T_SOLVED),
+    ("solved: confidence never refuses", FINETUNE,
+     "translator.confidence(mission) < config.solved_confidence",
+     "translator.confidence(mission) < 0", T_SOLVED),
+    ("dqn: TD target without gamma", DQN, "reward + config.gamma * v_next", "reward + v_next",
+     T_DQN),
+    ("dqn: TD target without done masking", DQN,
+     "target = torch.where(terminal, reward, reward + config.gamma * v_next)",
+     "target = reward + config.gamma * v_next", T_DQN),
+    ("dqn: double DQN selects with the target net", DQN,
+     "best = learner.net(next_view, rows, goals)", "best = learner.target(next_view, rows, goals)",
+     T_DQN),
+    ("dqn: every goal reached pays the task reward", DQN,
+     "reward = torch.where(reached[:, None] == goals[:, None], goal_reward, r.rbar_min)",
+     "reward = goal_reward", T_DQN),
+    ("dqn: accepted goal pays failure", DQN, "r.success, r.failure)", "r.failure, r.success)",
+     T_DQN),
+    ("dqn: epsilon at its end from the start", DQN,
+     "frac = min(1.0, env_steps / config.eps_steps)", "frac = 1.0", T_DQN),
+    ("dqn: Q of action 0 instead of the action taken", DQN,
+     "q.gather(-1, actions[:, None, None]", "q.gather(-1, (0 * actions)[:, None, None]", T_DQN),
+    ("serial: task-2 reduction from the third task", SERIAL,
+     '"task2_reduction": float(1 - mean[1] / first)',
+     '"task2_reduction": float(1 - mean[2] / first)', T_SERIAL),
+    ("serial: last reduction from the one before", SERIAL, "float(1 - mean[-1] / first)",
+     "float(1 - mean[-2] / first)", T_SERIAL),
+    ("serial: solved at 0 counted from the second task", SERIAL, "(steps[:, 3:] == 0).mean()",
+     "(steps[:, 1:] == 0).mean()", T_SERIAL),
+    ("serial: unsolved counts the solved", SERIAL, "int(sum(not s for r in records",
+     "int(sum(s for r in records", T_SERIAL),
+    ("serial: final zero-shot from the first task", SERIAL, "zero[:, -1].round(3)",
+     "zero[:, 0].round(3)", T_SERIAL),
+    ("serial: a flat step counted as a dip", SERIAL, "np.sum(np.diff(z) < 0)",
+     "np.sum(np.diff(z) <= 0)", T_SERIAL),
+]
+
+
+def run_mutant(name: str, path: str, old: str, new: str, tests: list[str], timeout: int) -> dict:
+    with open(path) as f:
+        source = f.read()
+    if source.count(old) != 1:
+        raise SystemExit(f"mutant {name!r}: its original occurs {source.count(old)} times in "
+                         f"{path}, not once")
+    start = time.time()
+    try:
+        with open(path, "w") as f:
+            f.write(source.replace(old, new))
+        env = {**os.environ, "PYTHONPATH": os.getcwd()}
+        try:
+            result = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p",
+                                     "no:cacheprovider", *tests], capture_output=True,
+                                    text=True, timeout=timeout, env=env)
+            status = "survived" if result.returncode == 0 else "killed"
+            failed = next((line for line in result.stdout.splitlines()
+                           if line.startswith("FAILED")), "")
+        except subprocess.TimeoutExpired:
+            status, failed = "timeout", ""
+    finally:
+        with open(path, "w") as f:
+            f.write(source)
+    return {"name": name, "file": path, "status": status, "by": failed[:160],
+            "seconds": round(time.time() - start, 1)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", default="", help="run the mutants whose name starts so")
+    ap.add_argument("--timeout", type=int, default=900, help="seconds per mutant")
+    ap.add_argument("--out", default="mutants.json", help="results, one object per mutant")
+    args = ap.parse_args()
+    results = []
+    for name, path, old, new, tests in MUTANTS:
+        if name.startswith(args.only):
+            results.append(run_mutant(name, path, old, new, tests, args.timeout))
+            r = results[-1]
+            print(f"{r['status']:8s} {r['seconds']:6.1f}s  {name}  {r['by']}", flush=True)
+            with open(args.out + ".tmp", "w") as f:
+                json.dump(results, f, indent=1)
+            os.replace(args.out + ".tmp", args.out)
+    killed = sum(r["status"] == "killed" for r in results)
+    timeouts = sum(r["status"] == "timeout" for r in results)
+    print(f"{killed}/{len(results)} killed, {timeouts} timed out")
+
+
+if __name__ == "__main__":
+    main()
