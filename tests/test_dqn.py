@@ -45,12 +45,15 @@ def hand_batch():
 @pytest.mark.parametrize("double", [False, True])
 def test_td_targets_are_the_hand_computed_ones(double):
     """gamma 0.9, step -0.1, success 2, failure (r_MIN) -0.1, rbar_MIN -0.5: each row
-    (transition, goal) gets r + gamma * max_a Q' when not terminal, else r alone."""
+    (transition, goal) gets r + gamma * Q'(s', a*) when not terminal, else r alone, where a*
+    is the target's argmax (3.0 at action 2) or, with double DQN, the online net's (action
+    3, where the target has 0.5)."""
     config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=double)
-    q_next = [0.0, 1.0, 3.0, 0.5, 0.0, 0.0, 0.0]  # the target's: max 3.0 at action 2
-    learner = Learner(list(VALUE_FUNCTIONS), ConstantQ(q_next), ConstantQ(q_next), None)
+    q_online = [0.0, 1.0, 0.5, 4.0, 0.0, 0.0, 0.0]
+    q_next = [0.0, 1.0, 3.0, 0.5, 0.0, 0.0, 0.0]
+    learner = Learner(list(VALUE_FUNCTIONS), ConstantQ(q_online), ConstantQ(q_next), None)
     loss, _ = td_loss(learner, hand_batch(), config)
-    # recompute the target the loss used: smooth L1 of q_taken (= q_next[action]) vs target
+    # recompute the loss: smooth L1 of q_taken (= q_online[action]) against the target
     heads = {name: i for i, name in enumerate(VALUE_FUNCTIONS)}
     want = []
     for t, goal in [(0, 1), (0, 5), (1, 1), (1, 5), (2, 1), (2, 5)]:  # rows in np.nonzero order
@@ -60,14 +63,14 @@ def test_td_targets_are_the_hand_computed_ones(double):
                        "pickup_blue": goal == 5, "pickup_key": goal == 5,
                        "MAX": True}.get(name, False)
             if t == 0:
-                r = -0.1 + 0.9 * 3.0
+                r = -0.1 + 0.9 * (0.5 if double else 3.0)
             elif (t, goal) in ((1, 1), (2, 5)):  # reached the goal aimed at
                 r = 2.0 if accepts else -0.1
             else:  # ended at another goal
                 r = -0.5
             row.append(r)
         want.append(row)
-    taken = torch.tensor([q_next[a] for a in (2, 2, 3, 3, 3, 3)])[:, None].expand(6, 11)
+    taken = torch.tensor([q_online[a] for a in (2, 2, 3, 3, 3, 3)])[:, None].expand(6, 11)
     expected = torch.nn.functional.smooth_l1_loss(taken, torch.tensor(want))
     assert heads["MAX"] == 9
     torch.testing.assert_close(loss, expected)

@@ -81,6 +81,15 @@ def test_room_contents_and_reachability():
     assert counts.min() > 40 and counts.max() < 135
 
 
+def test_the_target_is_drawn_from_every_kind_the_task_accepts():
+    env = PickUpObjEnv(task="pickup_ball")
+    targets = set()
+    for seed in range(60):
+        env.reset(seed=seed)
+        targets.add(GOALS[env.room_goals[0]])
+    assert targets == {(c, "ball") for c in COLORS}  # 6 kinds, 60 draws
+
+
 def test_missions_word_exactly_as_babyai():
     # BabyAI counts the grey walls as "grey objects", so it always says "a grey object"; the
     # article here counts objects only. Every other wording is BabyAI's own.
@@ -94,8 +103,9 @@ def test_missions_word_exactly_as_babyai():
             assert env.mission == PickupInstr(ObjDesc(type_, color)).surface(env)
 
 
-def test_pickup_ends_the_episode_and_names_the_goal():
-    env = PickUpObjEnv(task="pickup_red and pickup_ball", num_distractors=4)
+@pytest.mark.parametrize("color, type_", [("red", "ball"), ("grey", "key")])  # goal 1, goal 17
+def test_pickup_ends_the_episode_and_names_the_goal(color, type_):
+    env = PickUpObjEnv(task=f"pickup_{color} and pickup_{type_}", num_distractors=4)
     outcomes = set()
     for seed in range(40):
         env.reset(seed=seed)
@@ -105,7 +115,7 @@ def test_pickup_ends_the_episode_and_names_the_goal():
         obs, reward, terminated, truncated, info = env.step(PICKUP)
         assert terminated and not truncated
         assert GOALS[info["goal"]] == (obj.color, obj.type)
-        assert info["success"] == (obj.color == "red" and obj.type == "ball")
+        assert info["success"] == (obj.color == color and obj.type == type_)
         assert reward == (PAPER_REWARDS.success if info["success"] else PAPER_REWARDS.failure)
         assert env.carrying is obj and env.grid.get(x, y) is None
         assert obs[x, y, 0] == 1  # the last observation shows the cell emptied
