@@ -298,7 +298,8 @@ def learn(run, progress: bool = True, log: Callable[[str], None] = print) -> Non
         _train_learner(run, learner, progress, log)
 
 
-def _epsilon(config: DQNConfig, env_steps: int) -> float:
+def epsilon(config: DQNConfig, env_steps: int) -> float:
+    """Linear from eps_start to eps_end over eps_steps env steps, then flat."""
     frac = min(1.0, env_steps / config.eps_steps)
     return config.eps_start + frac * (config.eps_end - config.eps_start)
 
@@ -321,7 +322,7 @@ def _train_learner(run, learner: Learner, progress: bool, log) -> None:
                             completed=learner.env_steps)
         try:
             while learner.env_steps < run.share and not learner.finished:
-                eps = _epsilon(config, learner.env_steps)
+                eps = epsilon(config, learner.env_steps)
                 actions = rng.integers(NUM_ACTIONS, size=n)
                 if learner.env_steps >= config.learning_starts:
                     with torch.no_grad():

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from goalgebra.algebra import CONJUNCTIONS, NUM_GOALS, VALUE_FUNCTIONS
-from goalgebra.dqn import DQNConfig, Learner, Replay, make_config, td_loss
+from goalgebra.dqn import DQNConfig, Learner, Replay, epsilon, make_config, td_loss
 from goalgebra.env import PickUpObjEnv
 from goalgebra.exact import NUM_ACTIONS
 from goalgebra.qnets import LearnedValues
@@ -74,6 +74,12 @@ def test_td_targets_are_the_hand_computed_ones(double):
     expected = torch.nn.functional.smooth_l1_loss(taken, torch.tensor(want))
     assert heads["MAX"] == 9
     torch.testing.assert_close(loss, expected)
+
+
+def test_epsilon_anneals_linearly_then_stays():
+    config = DQNConfig(eps_start=1.0, eps_end=0.05, eps_steps=100)
+    got = [epsilon(config, n) for n in (0, 50, 100, 1000)]
+    assert got == pytest.approx([1.0, 0.525, 0.05, 0.05])
 
 
 def test_replay_keeps_the_last_capacity_transitions():
