@@ -219,6 +219,11 @@ def _attribute_mask(word: str) -> int:
 
 
 PRIMITIVE_MASKS: dict[str, int] = {f"pickup_{w}": _attribute_mask(w) for w in TYPES + COLORS}
+ACCEPTS: tuple[tuple[bool, ...], ...] = tuple(
+    tuple(bool(PRIMITIVE_MASKS[v] >> g & 1) if v in PRIMITIVE_MASKS else v == "MAX"
+          for g in range(NUM_GOALS)) for v in VALUE_FUNCTIONS)
+"""``ACCEPTS[v][g]``: whether the task of value function ``v`` (a primitive; MAX: every goal;
+MIN: none) accepts goal ``g``, i.e. pays r_MAX rather than r_MIN for reaching it."""
 
 
 @lru_cache(maxsize=8192)

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from goalgebra.algebra import NUM_GOALS, PRIMITIVE_MASKS, VALUE_FUNCTIONS
+from goalgebra.algebra import ACCEPTS, NUM_GOALS, VALUE_FUNCTIONS
 from goalgebra.env import DISTRACTORS, NO_GOAL, OBS_TYPES, ROOM_SIZE, PickUpObjEnv, Rewards
 from goalgebra.exact import NUM_ACTIONS
 from goalgebra.options import setting, validate
@@ -119,10 +119,7 @@ def make_config(preset: str = "default", **overrides) -> DQNConfig:
     return DQNConfig(**{**PRESETS[preset], **overrides, "preset": preset})
 
 
-# The tasks' rewards for reaching goal g when aiming at it: r_task(g), r_MAX where the task
-# (row: value function) accepts g, else r_MIN.
-TASK_ACCEPTS = torch.tensor([[bool(PRIMITIVE_MASKS[v] >> g & 1) if v in PRIMITIVE_MASKS
-                              else v == "MAX" for g in range(NUM_GOALS)] for v in VALUE_FUNCTIONS])
+TASK_ACCEPTS = torch.tensor(ACCEPTS)  # [value functions, goals]: r_MAX where True, else r_MIN
 
 # --- learners --------------------------------------------------------------------------------
 
@@ -173,10 +170,12 @@ class Replay:
 # --- the update ------------------------------------------------------------------------------
 
 
-def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
-            goals_from: np.ndarray | None = None) -> tuple[torch.Tensor, float] | None:
-    """Goal-relabelled TD loss: each transition paired with every goal present in its room
-    (or in ``goals_from``, the goal buffer), for each of the learner's value functions."""
+def td_targets(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
+               goals_from: np.ndarray | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """Goal-relabelled TD targets: each transition paired with every goal present in its room
+    (or in ``goals_from``, the goal buffer), for each of the learner's value functions.
+    (transition rows, goals, targets [rows, heads]), or None when there is no goal yet."""
     dev = config.device
     present = batch["present"] if goals_from is None else \
         np.broadcast_to(goals_from, batch["present"].shape)
@@ -184,7 +183,6 @@ def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
     if len(rows_np) == 0:  # no goal to learn about yet (an empty goal buffer)
         return None
     rows, goals = torch.as_tensor(rows_np, device=dev), torch.as_tensor(goals_np, device=dev)
-    actions = torch.as_tensor(batch["action"], device=dev)[rows]
     reached = torch.as_tensor(batch["reached"], device=dev)[rows]
     heads = torch.tensor([VALUE_FUNCTIONS.index(n) for n in learner.names], device=dev)
     r = config.rewards
@@ -200,8 +198,17 @@ def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
             v_next = q_next.gather(-1, best).squeeze(-1)
         else:
             v_next = q_next.amax(-1)
-        target = torch.where(terminal, reward, reward + config.gamma * v_next)
-    q = learner.net(torch.as_tensor(batch["obs"], device=dev), rows, goals)
+        return rows, goals, torch.where(terminal, reward, reward + config.gamma * v_next)
+
+
+def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
+            goals_from: np.ndarray | None = None) -> tuple[torch.Tensor, float] | None:
+    """Huber loss of Q(s, g, a taken) against ``td_targets``; (loss, mean Q) or None."""
+    if (targets := td_targets(learner, batch, config, goals_from)) is None:
+        return None
+    rows, goals, target = targets
+    actions = torch.as_tensor(batch["action"], device=config.device)[rows]
+    q = learner.net(torch.as_tensor(batch["obs"], device=config.device), rows, goals)
     q_taken = q.gather(-1, actions[:, None, None].expand(-1, q.shape[1], 1)).squeeze(-1)
     return F.smooth_l1_loss(q_taken, target), float(q_taken.detach().mean())
 
@@ -234,7 +241,7 @@ def gradient_step(learner: Learner, replay: Replay, config: DQNConfig,
 class Experience:
     """The rooms one learner acts in, each episode aimed at one goal: one present in the room,
     or (``goal_buffer``) one reached before. Each room's episode seed and actions so far are
-    kept, so that a checkpoint can rebuild the rooms exactly (``state``/``restore``)."""
+    kept, so that a checkpoint can rebuild the rooms exactly (``dqn_run``)."""
 
     def __init__(self, config: DQNConfig, rng: np.random.Generator, goal_buffer: np.ndarray):
         self.rooms = RoomBatch(config.num_envs, **config.room(), rewards=config.rewards)
@@ -269,19 +276,6 @@ class Experience:
                 self._start(i)
         self.outcomes = self.outcomes[-200:]
         return int(ended.sum())
-
-    def state(self) -> dict:
-        return {"seed_base": self.seed_base, "started": self.started, "aim": self.aim.tolist(),
-                "seeds": self.seeds, "actions": self.actions, "outcomes": self.outcomes}
-
-    def restore(self, state: dict) -> None:
-        self.seed_base, self.started = state["seed_base"], state["started"]
-        self.aim[:], self.seeds, self.outcomes = state["aim"], state["seeds"], state["outcomes"]
-        self.actions = state["actions"]
-        for i, (seed, actions) in enumerate(zip(self.seeds, self.actions, strict=True)):
-            self.rooms.reset_room(i, seed)
-            for a in actions:  # the room is deterministic: replaying its actions rebuilds it
-                self.rooms.step(np.array([i]), np.array([a]))
 
 
 # --- the loop --------------------------------------------------------------------------------

@@ -111,7 +111,7 @@ class Run:
                 "wall_s": self.wall(), "goal_buffer": self.goal_buffer.tolist(),
                 "current": self.current,
                 "experience": None if self.experience is None or finished
-                else self.experience.state()}
+                else experience_state(self.experience)}
         from safetensors.numpy import save_file as save_numpy
         from safetensors.torch import save_file
 
@@ -142,6 +142,22 @@ def new_learners(config: DQNConfig) -> list[Learner]:
     return learners
 
 
+def experience_state(exp: Experience) -> dict:
+    """What rebuilds the rooms of a learner's experience: each room's seed and actions."""
+    return {"seed_base": exp.seed_base, "started": exp.started, "aim": exp.aim.tolist(),
+            "seeds": exp.seeds, "actions": exp.actions, "outcomes": exp.outcomes}
+
+
+def restore_experience(exp: Experience, state: dict) -> None:
+    exp.seed_base, exp.started = state["seed_base"], state["started"]
+    exp.aim[:], exp.seeds, exp.outcomes = state["aim"], state["seeds"], state["outcomes"]
+    exp.actions = state["actions"]
+    for i, (seed, actions) in enumerate(zip(exp.seeds, exp.actions, strict=True)):
+        exp.rooms.reset_room(i, seed)
+        for a in actions:  # the room is deterministic: replaying its actions rebuilds it
+            exp.rooms.step(np.array([i]), np.array([a]))
+
+
 def load_run(run_dir: str, with_training_state: bool = False) -> Run:
     """A run folder's last checkpoint, every file checked against its manifest and every
     weight for being finite; CheckpointError (one line) if anything does not fit."""
@@ -161,7 +177,7 @@ def load_run(run_dir: str, with_training_state: bool = False) -> Run:
             if meta["experience"] is not None:
                 run.experience = Experience(config, np.random.default_rng(0), run.goal_buffer)
                 run.experience.rng = run.rng
-                run.experience.restore(meta["experience"])
+                restore_experience(run.experience, meta["experience"])
     except CheckpointError:
         raise
     except (SafetensorError, RuntimeError, KeyError, ValueError, IndexError, TypeError,

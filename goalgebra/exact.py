@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
 
-from goalgebra.algebra import NUM_GOALS, PRIMITIVE_MASKS, VALUE_FUNCTIONS
+from goalgebra.algebra import ACCEPTS, NUM_GOALS, PRIMITIVE_MASKS, VALUE_FUNCTIONS
 from goalgebra.env import AGENT_CODE, GOAL_OF_CELL, NO_GOAL, PAPER_REWARDS, Rewards
 
 NUM_ACTIONS = 7
@@ -119,8 +119,7 @@ class ExactValues:
         self.rewards = rewards
         self.cache_size = cache_size
         self._cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-        masks = np.array([[m >> g & 1 for g in range(NUM_GOALS)]
-                          for m in PRIMITIVE_MASKS.values()], dtype=bool)
+        masks = np.array(ACCEPTS[:len(PRIMITIVE_MASKS)])
         self._primitive_masks = masks[None, :, :, None]  # [1, 9, G, 1]
 
     def state_steps(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

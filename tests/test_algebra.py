@@ -233,3 +233,13 @@ def test_canonical_text_parenthesises_only_where_needed():
     assert to_text(parse("not (pickup_red and pickup_ball)")) == "not (pickup_red and pickup_ball)"
     with pytest.raises(UnsatisfiableTask, match="'pickup_red and pickup_blue' accepts no object"):
         satisfiable("pickup_red and pickup_blue")
+
+
+def test_accepts_is_each_value_functions_goal_set():
+    from goalgebra.algebra import ACCEPTS, GOALS, VALUE_FUNCTIONS
+
+    for name, row in zip(VALUE_FUNCTIONS, ACCEPTS, strict=True):
+        word = name.removeprefix("pickup_")
+        want = [name == "MAX" or word in kind for kind in GOALS]  # MIN: none
+        assert list(row) == want, name
+    assert sum(ACCEPTS[VALUE_FUNCTIONS.index("pickup_red")]) == 3

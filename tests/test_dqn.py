@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from goalgebra.algebra import CONJUNCTIONS, NUM_GOALS, VALUE_FUNCTIONS
-from goalgebra.dqn import DQNConfig, Learner, Replay, epsilon, make_config, td_loss
+from goalgebra.dqn import DQNConfig, Learner, Replay, epsilon, make_config, td_loss, td_targets
 from goalgebra.env import PickUpObjEnv
 from goalgebra.exact import NUM_ACTIONS
 from goalgebra.qnets import LearnedValues
@@ -42,6 +42,14 @@ def hand_batch():
             "reached": np.array([-1, red_ball, blue_key]), "present": present}
 
 
+Q_ONLINE = [0.0, 1.0, 0.5, 4.0, 0.0, 0.0, 0.0]  # argmax: action 3
+Q_TARGET = [0.0, 1.0, 3.0, 0.5, 0.0, 0.0, 0.0]  # argmax: action 2
+
+
+def hand_learner():
+    return Learner(list(VALUE_FUNCTIONS), ConstantQ(Q_ONLINE), ConstantQ(Q_TARGET), None)
+
+
 @pytest.mark.parametrize("double", [False, True])
 def test_td_targets_are_the_hand_computed_ones(double):
     """gamma 0.9, step -0.1, success 2, failure (r_MIN) -0.1, rbar_MIN -0.5: each row
@@ -49,14 +57,10 @@ def test_td_targets_are_the_hand_computed_ones(double):
     is the target's argmax (3.0 at action 2) or, with double DQN, the online net's (action
     3, where the target has 0.5)."""
     config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=double)
-    q_online = [0.0, 1.0, 0.5, 4.0, 0.0, 0.0, 0.0]
-    q_next = [0.0, 1.0, 3.0, 0.5, 0.0, 0.0, 0.0]
-    learner = Learner(list(VALUE_FUNCTIONS), ConstantQ(q_online), ConstantQ(q_next), None)
-    loss, _ = td_loss(learner, hand_batch(), config)
-    # recompute the loss: smooth L1 of q_taken (= q_online[action]) against the target
-    heads = {name: i for i, name in enumerate(VALUE_FUNCTIONS)}
+    rows, goals, target = td_targets(hand_learner(), hand_batch(), config)
+    assert rows.tolist() == [0, 0, 1, 1, 2, 2] and goals.tolist() == [1, 5, 1, 5, 1, 5]
     want = []
-    for t, goal in [(0, 1), (0, 5), (1, 1), (1, 5), (2, 1), (2, 5)]:  # rows in np.nonzero order
+    for t, goal in zip(rows.tolist(), goals.tolist(), strict=True):
         row = []
         for name in VALUE_FUNCTIONS:
             accepts = {"pickup_red": goal == 1, "pickup_ball": goal == 1,
@@ -70,10 +74,26 @@ def test_td_targets_are_the_hand_computed_ones(double):
                 r = -0.5
             row.append(r)
         want.append(row)
-    taken = torch.tensor([q_online[a] for a in (2, 2, 3, 3, 3, 3)])[:, None].expand(6, 11)
-    expected = torch.nn.functional.smooth_l1_loss(taken, torch.tensor(want))
-    assert heads["MAX"] == 9
-    torch.testing.assert_close(loss, expected)
+    torch.testing.assert_close(target, torch.tensor(want))
+    # the loss: smooth L1 of Q(s, g, a taken) (= Q_ONLINE[action]) against those targets
+    loss, _ = td_loss(hand_learner(), hand_batch(), config)
+    taken = torch.tensor([Q_ONLINE[a] for a in (2, 2, 3, 3, 3, 3)])[:, None].expand(6, 11)
+    torch.testing.assert_close(loss, torch.nn.functional.smooth_l1_loss(taken,
+                                                                        torch.tensor(want)))
+
+
+def test_td_targets_relabel_with_the_goal_buffer_when_given_one():
+    config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=False)
+    only_blue_key = np.zeros(NUM_GOALS, dtype=bool)
+    only_blue_key[5] = True  # the buffer's goals replace those in the rooms (1 and 5)
+    rows, goals, target = td_targets(hand_learner(), hand_batch(), config, only_blue_key)
+    assert rows.tolist() == [0, 1, 2] and goals.tolist() == [5, 5, 5]
+    first = {k: v[:1] for k, v in hand_batch().items()}  # one transition, one goal: one row
+    rows, goals, target = td_targets(hand_learner(), first, config, only_blue_key)
+    assert rows.tolist() == [0] and target.tolist() == [[pytest.approx(-0.1 + 0.9 * 3.0)] * 11]
+    nothing = np.zeros(NUM_GOALS, dtype=bool)  # an empty buffer: nothing to learn yet
+    assert td_targets(hand_learner(), hand_batch(), config, nothing) is None
+    assert td_loss(hand_learner(), hand_batch(), config, nothing) is None
 
 
 def test_epsilon_anneals_linearly_then_stays():
