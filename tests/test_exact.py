@@ -127,6 +127,9 @@ def test_policy_masks_goals_absent_from_the_room():
     present[0, 1] = True
     assert greedy_actions(q, present).item() == 1
     assert greedy_actions(q, torch.ones_like(present)).item() == 2
+    both = torch.cat([q, q])  # one action per room of a batch, from a numpy mask too
+    mask = np.stack([present[0].numpy(), np.ones(NUM_GOALS, dtype=bool)])
+    assert greedy_actions(both, mask).tolist() == [1, 2]
 
 
 def test_exact_values_reject_pixels():

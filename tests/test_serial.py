@@ -3,6 +3,7 @@
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from goalgebra.exact import ExactValues
@@ -80,16 +81,24 @@ def record(trial, steps):
 
 
 def test_summary_of_synthetic_trials_is_computed_from_the_right_positions():
-    records = [record(0, [10, 2, 0, 0, 1]), record(1, [30, 0, 0, 0, 3])]
+    records = [record(0, [10, 2, 0, 0, 0]), record(1, [30, 0, 0, 0, 3])]
     records[1]["zero_shot"][-1] = [True] * 17 + [False]  # trial 1 forgets one at the end
     s = summarize(records)
-    assert s["mean_steps_per_task"] == [20.0, 1.0, 0.0, 0.0, 2.0]
+    assert s["trials"] == 2 and s["mean_steps_per_task"] == [20.0, 1.0, 0.0, 0.0, 1.5]
+    assert s["total_steps_median"] == (12 + 33) / 2
     assert s["task2_reduction"] == pytest.approx(1 - 1 / 20)
-    assert s["last_reduction"] == pytest.approx(1 - 2 / 20)
-    assert s["solved_at_zero_after_third"] == pytest.approx(2 / 4)  # positions 4 and 5
+    assert s["last_reduction"] == pytest.approx(1 - 1.5 / 20)
+    assert s["solved_at_zero_after_third"] == pytest.approx(3 / 4)  # positions 4 and 5
     assert s["unsolved"] == 0 and s["zero_shot_dips_per_trial"] == [0, 1]
     assert s["zero_shot_final"] == [1.0, round(17 / 18, 3)]
     assert s["zero_shot_mean"] == [0.0, 1.0, 1.0, 1.0, 1.0, round((1 + 17 / 18) / 2, 3)]
+
+
+def test_reductions_are_undefined_when_the_first_task_takes_no_step():
+    s = summarize([record(0, [0, 0, 0, 0]), record(1, [0, 2, 0, 0])])
+    assert np.isnan(s["task2_reduction"]) and np.isnan(s["last_reduction"])
+    assert s["solved_at_zero_after_third"] == 1.0  # position 4 only, both trials
+    assert s["other_wordings_mean"] is None and s["extended_final_by_form"] is None
 
 
 def test_serial_refuses_a_folder_of_another_configuration_and_bad_options(tmp_path):
