@@ -5,7 +5,7 @@ from gymnasium.utils.env_checker import check_env
 from minigrid.envs.babyai.core.verifier import ObjDesc, PickupInstr
 
 import goalgebra  # noqa: F401  (registers the environments)
-from goalgebra.algebra import COLORS, CONJUNCTIONS, EXTENDED, GOALS, PRIMITIVES, goal_mask
+from goalgebra.algebra import COLORS, CONJUNCTIONS, EXTENDED, GOALS, PRIMITIVES, as_expr, goal_mask
 from goalgebra.env import PAPER_REWARDS, PickUpObjEnv, SealedBox
 
 PICKUP, TOGGLE = 3, 5
@@ -118,7 +118,8 @@ def test_pickup_ends_the_episode_and_names_the_goal(color, type_):
         assert info["success"] == (obj.color == color and obj.type == type_)
         assert reward == (PAPER_REWARDS.success if info["success"] else PAPER_REWARDS.failure)
         assert env.carrying is obj and env.grid.get(x, y) is None
-        assert obs[x, y, 0] == 1  # the last observation shows the cell emptied
+        assert tuple(obs[x, y]) == (1, 0, 0)  # the last observation: the cell emptied, as
+        # minigrid encodes an empty cell
         outcomes.add(info["success"])
     assert outcomes == {True, False}
 
@@ -131,9 +132,19 @@ def test_toggling_a_box_does_nothing():
         assert isinstance(box, SealedBox)
         face(env, box)
         before = env.grid.encode()
+        assert box.toggle(env, box.cur_pos) is False  # minigrid: the toggle did nothing
         obs, reward, terminated, truncated, info = env.step(TOGGLE)
         assert np.array_equal(env.grid.encode(), before)
         assert not terminated and reward == PAPER_REWARDS.step and info["goal"] == -1
+
+
+def test_a_room_without_a_task_draws_each_of_the_18_conjunctions():
+    env = PickUpObjEnv()
+    drawn = set()
+    for seed in range(200):
+        env.reset(seed=seed)
+        drawn.add(env.task)
+    assert drawn == {as_expr(c) for c in CONJUNCTIONS}
 
 
 def test_step_limit_is_50():
