@@ -132,9 +132,24 @@ def test_policy_masks_goals_absent_from_the_room():
     assert greedy_actions(both, mask).tolist() == [1, 2]
 
 
-def test_exact_values_reject_pixels():
+@pytest.mark.parametrize("shape", [(2, 84, 84, 3, 1), (2, 7, 7, 4), (7, 7, 3)])
+def test_exact_values_reject_pixels(shape):
     with pytest.raises(ValueError, match="symbolic"):
-        ExactValues()(np.zeros((2, 84, 84, 3, 1), dtype=np.uint8))
+        ExactValues()(np.zeros(shape, dtype=np.uint8))
+
+
+def test_a_batch_and_a_small_cache_give_each_room_its_own_values():
+    env = PickUpObjEnv(num_distractors=4)
+    rooms = [env.reset(seed=s)[0] for s in range(5)]
+    alone = [ExactValues()(room[None]) for room in rooms]  # one room a call, a fresh cache
+    small = ExactValues(cache_size=2)  # fewer layouts than a batch holds: it must evict
+    for order in (range(5), range(4, -1, -1)):
+        values = small(np.stack([rooms[i] for i in order]))
+        for row, i in enumerate(order):
+            for name in VALUE_FUNCTIONS:
+                torch.testing.assert_close(values[name][row], alone[i][name][0])
+    small(np.stack([env.reset(seed=s)[0] for s in range(5, 10)]))  # 5 new layouts
+    assert len(small._cache) <= 5  # the cache is bounded: a full one is cleared, not grown
 
 
 @given(st.integers(0, 10_000))
