@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from goalgebra.algebra import EXTENDED_FORMS, EXTENDED_WORDINGS, extended_evaluation
 from goalgebra.exact import ExactValues
 from goalgebra.finetune import FinetuneConfig
 from goalgebra.pointer import PointerConfig
@@ -99,6 +100,22 @@ def test_reductions_are_undefined_when_the_first_task_takes_no_step():
     assert np.isnan(s["task2_reduction"]) and np.isnan(s["last_reduction"])
     assert s["solved_at_zero_after_third"] == 1.0  # position 4 only, both trials
     assert s["other_wordings_mean"] is None and s["extended_final_by_form"] is None
+
+
+def test_summary_averages_the_other_missions_and_splits_the_extended_set():
+    rows = extended_evaluation()
+    read = [form != "two phrases" for form, *_ in rows]  # every form right but one
+    records = [record(t, [steps, 0]) for t, steps in enumerate([5, 5, 6, 5])]
+    for r in records:
+        r["synonyms"] = [[False] * 14, [True] * 14, [True] * 7 + [False] * 7]
+        r["other_wordings"] = [[False] * 54, [True] * 54, [True] * 54]
+        r["extended_held_out"] = [[False] * 144, read, read]
+    s = summarize(records)
+    assert s["mean_steps_per_task"] == [5.2, 0.0]  # 5.25, to one decimal
+    assert s["synonyms_mean"] == [0.0, 1.0, 0.5] and s["other_wordings_mean"] == [0.0, 1.0, 1.0]
+    assert s["extended_held_out_mean"] == [0.0, round(120 / 144, 3), round(120 / 144, 3)]
+    assert s["extended_final_by_form"] == {f: float(f != "two phrases") for f in EXTENDED_FORMS}
+    assert s["extended_final_by_wording"] == {w: round(40 / 48, 3) for w in EXTENDED_WORDINGS}
 
 
 def test_serial_refuses_a_folder_of_another_configuration_and_bad_options(tmp_path):
