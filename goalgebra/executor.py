@@ -10,6 +10,7 @@ executor (each runs with one torch thread).
 from __future__ import annotations
 
 import multiprocessing
+import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
@@ -27,6 +28,21 @@ def _one_thread(fn: Callable, args: tuple) -> Any:
         return fn(*args)
     finally:
         torch.set_num_threads(threads)
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Pool worker initializer: end the worker once the process that started it is gone. A
+    killed parent would otherwise leave it training and saving into a folder whose lock died
+    with the parent."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def run_jobs(fn: Callable, jobs: Sequence[tuple], executor: str = "process", workers: int = 2,
@@ -49,7 +65,8 @@ def run_jobs(fn: Callable, jobs: Sequence[tuple], executor: str = "process", wor
 def _process_pool(fn: Callable, jobs: Sequence[tuple], workers: int) -> Iterator[tuple[int, Any]]:
     # spawn, not fork: a forked child inherits torch's thread pool state and can hang in it
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context,
+                             initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
         pending = {pool.submit(_one_thread, fn, args): i for i, args in enumerate(jobs)}
         try:
             while pending:

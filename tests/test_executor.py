@@ -1,12 +1,17 @@
 """Trials as independent jobs: the same seeds give the same rows on every executor."""
 
 import dataclasses
+import os
+import subprocess
+import sys
+import time
 
 import pytest
 
 from goalgebra.executor import run_jobs
 from goalgebra.serial import PRESETS, trial_job
 
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = dataclasses.replace(PRESETS["best"], trials=2, tasks=1)
 
 
@@ -34,3 +39,45 @@ def test_a_local_ray_gives_the_rows_of_this_process(inline_rows):
 def test_an_unknown_executor_is_refused():
     with pytest.raises(ValueError, match="executor must be one of"):
         list(run_jobs(trial_job, [(TINY, 0, "exact", None)], "threads"))
+
+
+def sleep_after_writing_pid(folder: str) -> None:
+    """A job that says which process runs it, then outlives any test."""
+    import os
+    import time
+
+    with open(os.path.join(folder, "pid.tmp"), "w") as f:
+        f.write(str(os.getpid()))
+    os.replace(os.path.join(folder, "pid.tmp"), os.path.join(folder, "pid"))
+    time.sleep(120)
+
+
+def _running(pid: int) -> bool:
+    """Alive and not a zombie (this container's init may never reap an orphan)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc to see the worker")
+def test_pool_workers_end_when_their_parent_is_killed(tmp_path):
+    script = ("from goalgebra.executor import run_jobs\n"
+              "from tests.test_executor import sleep_after_writing_pid\n"
+              f"list(run_jobs(sleep_after_writing_pid, [({str(tmp_path)!r},)], workers=1))\n")
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=REPO)
+    pid_file = tmp_path / "pid"
+    for _ in range(600):  # the spawned worker imports torch first: seconds
+        if pid_file.exists():
+            break
+        time.sleep(0.1)
+    worker = int(pid_file.read_text())
+    assert _running(worker)
+    parent.kill()  # SIGKILL: no clean-up in the parent at all
+    parent.wait()
+    for _ in range(100):
+        if not _running(worker):
+            break
+        time.sleep(0.1)
+    assert not _running(worker)
