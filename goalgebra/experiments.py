@@ -230,7 +230,8 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
     """Run (or resume) everything in ``out``; returns the path of the report. The best
     pretrained translator is left in ``translator_home`` (default: where ``follow`` looks)."""
     with storage.locked(out), ExitStack() as locks:
-        storage.write_json(os.path.join(out, "metadata.json"), metadata(config))
+        meta = metadata(config)  # once: its "started" is this run's start
+        storage.write_json(os.path.join(out, "metadata.json"), meta)
         settings = grid(config)
         values = {f"d{d}": ensure_values(out, d, config, log) for d in config.distractors
                   if config.values == "learned" and "env" in config.feedbacks}
@@ -252,7 +253,7 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         figures = write_figures(out, settings)
         report = write_report(out, settings, figures, config)
         storage.write_json(os.path.join(out, "metadata.json"),
-                           {**metadata(config), "finished": time.strftime("%Y-%m-%d %H:%M:%S")})
+                           {**meta, "finished": time.strftime("%Y-%m-%d %H:%M:%S")})
         return report
 
 

@@ -1,7 +1,9 @@
 """goalgebra reproduce: its presets, its grid, and the whole path on a tiny budget."""
 
 import dataclasses
+import json
 import os
+import time
 from pathlib import Path
 
 from goalgebra.experiments import PRESETS, ReproduceConfig, grid, reproduce
@@ -40,6 +42,10 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     lines = []
     home = str(tmp_path / "translator")  # where follow would look
     report = reproduce(config, out, executor="inline", log=lines.append, translator_home=home)
+    meta = json.loads(Path(out, "metadata.json").read_text())
+    took = time.mktime(time.strptime(meta["finished"], "%Y-%m-%d %H:%M:%S")) - \
+        time.mktime(time.strptime(meta["started"], "%Y-%m-%d %H:%M:%S"))
+    assert took >= 5 and meta["preset"]["baseline_tasks"] == 1  # the run's own span
     text = Path(report).read_text()
     assert "| best, pretrained, logic, 1 dist. | 1 | 5.0 | 100% | 86% |" in text
     assert "baseline (no algebra)" in text and "fig3.png" in text and "fig4.png" in text
