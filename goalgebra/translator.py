@@ -11,12 +11,15 @@ and loaded back; the one place that loads Hugging Face models.
 A saved translator is a checkpoint folder (``goalgebra.storage``): each version holds the
 weights (safetensors), the model's architecture and tokenizer files (so it loads without the
 package that shipped the pretrained weights) and ``translator.json`` (its config and what it
-was trained on), every file checksummed in the version's manifest.
+was trained on), every file checksummed in the version's manifest. A design on the pretrained
+MiniLM stores only the weights that differ from MiniLM's (2-3 MB instead of 93) and loads the
+rest from the installed MiniLM, after checking that it is the same file.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from collections.abc import Callable
 from typing import Any
@@ -120,17 +123,45 @@ def _seq2seq(config: Seq2SeqConfig):
 
 def save_translator(translator: AlgebraDecoder, folder: str, history: list[dict]) -> None:
     """A new version of ``folder``: weights, architecture, tokenizer and ``translator.json``
-    (config and ``history``, what it was trained on), written whole or not at all."""
-    from safetensors.torch import save_model
+    (config and ``history``, what it was trained on), written whole or not at all. A design
+    on the pretrained MiniLM saves only the weights that differ from MiniLM's (its frozen
+    encoder is ~99% of them), and records the MiniLM file's checksum to load them against."""
+    from safetensors.torch import save_file, save_model
 
     meta = {"config": dataclasses.asdict(translator.config), "history": history}
+    state = translator.model.state_dict()
+    base = _minilm_base(translator.config)
+    kept = sorted(k for k, v in state.items()
+                  if base and k in base[1] and torch.equal(v, base[1][k]))
     with storage.new_version(folder, {"kind": "translator"}) as tmp:
-        save_model(translator.model, os.path.join(tmp, "model.safetensors"))
+        weights = os.path.join(tmp, "model.safetensors")
+        if kept:
+            meta["minilm"] = {"sha256": base[0], "tensors": kept}
+            save_file({k: v.contiguous() for k, v in state.items() if k not in kept}, weights)
+        else:
+            save_model(translator.model, weights)
         architecture = translator.model.encoder if type(translator.config) in _ON_MINILM \
             else translator.model
         architecture.config.save_pretrained(tmp)
         translator.tokenizer.save_pretrained(tmp)
         storage.write_json(os.path.join(tmp, META), meta)
+
+
+@functools.cache
+def _minilm_file(path: str) -> tuple[str, dict[str, torch.Tensor]]:
+    from safetensors.torch import load_file
+
+    file = os.path.join(path, "model.safetensors")
+    return storage.sha256(file), {f"encoder.{k}": v for k, v in load_file(file).items()}
+
+
+def _minilm_base(config: TranslatorConfig) -> tuple[str, dict[str, torch.Tensor]] | None:
+    """(checksum, weights named as in the translator) of the MiniLM file a pretrained design
+    on MiniLM starts from; None for other designs."""
+    if type(config) not in _ON_MINILM or config.init != "pretrained":
+        return None
+    path = minilm_path()
+    return hf(lambda: _minilm_file(path), "the MiniLM weights")
 
 
 def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
@@ -156,8 +187,13 @@ def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
     except ValueError as error:
         raise TranslatorError(f"{path}/{META} is corrupt: {error}") from None
     translator = _rebuild(config, path)
+    from_minilm = _from_minilm(translator, meta, path)
     try:
-        load_model(translator.model, os.path.join(path, "model.safetensors"), strict=True)
+        missing, unexpected = load_model(translator.model, os.path.join(path,
+                                         "model.safetensors"), strict=not from_minilm)
+        if set(missing) != from_minilm or unexpected:
+            raise ValueError(f"weights missing: {sorted(set(missing) - from_minilm)[:3]}, "
+                             f"unexpected: {sorted(unexpected)[:3]}")
     except Exception as error:  # safetensors and torch raise several kinds for a bad file
         raise TranslatorError(f"{path}/model.safetensors does not load: "
                               f"{storage.first_line(error)}") from None
@@ -166,6 +202,28 @@ def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
     if bad is not None:
         raise TranslatorError(f"{path}/model.safetensors holds non-finite weights ({bad})")
     return translator, meta
+
+
+def _from_minilm(translator: AlgebraDecoder, meta: dict, path: str) -> set[str]:
+    """Copy into ``translator`` the weights its checkpoint took from MiniLM (``meta["minilm"]``,
+    checked against the installed MiniLM file); the names copied."""
+    record = meta.get("minilm")
+    if record is None:
+        return set()
+    base = _minilm_base(translator.config)
+    names = record.get("tensors") if isinstance(record, dict) else None
+    if base is None or not isinstance(names, list) or not set(names) <= base[1].keys():
+        raise TranslatorError(f"{path}/{META} is corrupt: a bad 'minilm' entry")
+    if record.get("sha256") != base[0]:
+        raise TranslatorError(f"{path} was saved against other MiniLM weights than the "
+                              f"installed ones (sha256 {str(record.get('sha256'))[:12]}...)")
+    model = translator.model.state_dict()
+    with torch.no_grad():
+        for name in names:
+            if name not in model:
+                raise TranslatorError(f"{path}/{META} is corrupt: no weight {name!r}")
+            model[name].copy_(base[1][name])
+    return set(names)
 
 
 def _rebuild(config: TranslatorConfig, path: str) -> AlgebraDecoder:

@@ -109,6 +109,40 @@ def test_a_pointer_translator_reads_back_the_same(encoder, tmp_path):
     assert back.model.coverage == 5.0 and back.distinct
     for mission in ("pick up the red ball", "grab the grey key", "pick up the red sphere"):
         assert back.translate(mission) == pytest.approx(tr.translate(mission))
+    weights = os.path.join(version_of(str(tmp_path / "saved")), "model.safetensors")
+    assert os.path.getsize(weights) < 3e6  # the decoder alone; the frozen MiniLM is ~91 MB
+
+
+def test_a_translator_saved_against_minilm_keeps_what_it_changed_and_checks_its_base(
+        encoder, tmp_path):
+    """Only weights unlike MiniLM's are written; a changed encoder weight is one of them, and
+    a checkpoint recorded against other MiniLM weights is refused in one line."""
+    import copy
+
+    torch.manual_seed(0)
+    bert, tok = encoder
+    tr = PointerTranslator(copy.deepcopy(bert), tok, PointerConfig())
+    with torch.no_grad():  # as a fine-tune with frozen=none would
+        tr.model.encoder.encoder.layer[0].output.dense.bias.add_(0.5)
+    folder = str(tmp_path / "saved")
+    save_translator(tr, folder, [])
+    meta = json.loads(Path(version_of(folder), "translator.json").read_text())
+    assert "encoder.encoder.layer.0.output.dense.bias" not in meta["minilm"]["tensors"]
+    assert "encoder.embeddings.word_embeddings.weight" in meta["minilm"]["tensors"]
+    back, _ = load_translator(folder)
+    assert torch.equal(back.model.encoder.encoder.layer[0].output.dense.bias,
+                       tr.model.encoder.encoder.layer[0].output.dense.bias)
+    assert torch.equal(back.model.encoder.embeddings.word_embeddings.weight,
+                       bert.embeddings.word_embeddings.weight)
+    meta["minilm"]["sha256"] = "0" * 64
+    forge(folder, "translator.json", json.dumps(meta).encode())
+    with pytest.raises(TranslatorError, match="saved against other MiniLM weights"):
+        load_translator(folder)
+    one_line_error(cli("translate", "--model", folder, MISSION), "other MiniLM weights")
+    random = PointerTranslator(bert, tok, PointerConfig(init="random"))
+    save_translator(random, str(tmp_path / "random"), [])  # its encoder is its own: all saved
+    assert "minilm" not in json.loads(Path(version_of(str(tmp_path / "random")),
+                                           "translator.json").read_text())
 
 
 def test_finetune_translate_and_follow_cli_with_the_papers_model_path(tiny_t5_dir, tmp_path):
