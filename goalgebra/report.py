@@ -154,20 +154,39 @@ def headline_table(folders: list[str], csv_path: str | None = None) -> str:
 # --- REPORT.md ------------------------------------------------------------------------------------
 
 
-def difficulty_by_type(difficulty: list[dict]) -> dict[str, dict[str, float]]:
-    """Mean first step translated right per object type, per design (unsolved runs count as
-    their step cap)."""
+def difficulty_by_type(difficulty: list[dict], seed: int = 0
+                       ) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """Per design and object type: the mean first step translated right and its 95%
+    percentile-bootstrap interval over the runs (scipy; unsolved runs count as their cap)."""
+    from scipy.stats import bootstrap
+
     from goalgebra.algebra import TYPES, kind_of
 
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[str, tuple[float, float, float]]] = {}
     for design in sorted({r["design"] for r in difficulty}):
         out[design] = {}
         for type_ in TYPES:
-            runs = [r for r in difficulty if r["design"] == design
-                    and kind_of(r["task"])[1] == type_]
-            out[design][type_] = float(np.mean([r["max_steps"] if r["first_right"] is None
-                                                else r["first_right"] for r in runs]))
+            steps = np.array([r["max_steps"] if r["first_right"] is None else r["first_right"]
+                              for r in difficulty if r["design"] == design
+                              and kind_of(r["task"])[1] == type_], dtype=float)
+            low = high = mean = float(steps.mean())
+            if len(steps) > 1 and np.ptp(steps) > 0:
+                ci = bootstrap((steps,), np.mean, n_resamples=2000, method="percentile",
+                               rng=np.random.default_rng(seed)).confidence_interval
+                low, high = float(ci.low), float(ci.high)
+            out[design][type_] = (mean, low, high)
     return out
+
+
+def difficulty_verdict(types: dict[str, tuple[float, float, float]]) -> str:
+    """Which type is hardest, said only where its interval lies above every other's."""
+    hardest = max(types, key=lambda t: types[t][0])
+    if all(types[hardest][1] > high for t, (_, _, high) in types.items() if t != hardest):
+        return (f"{hardest} tasks are the hardest"
+                + (", as the paper found" if hardest == "box" else
+                   ", where the paper found box tasks hardest"))
+    return ("no type is clearly the hardest (the 95% intervals overlap; the paper found box "
+            "tasks hardest)")
 
 
 def _effects(rows: list[dict]) -> list[str]:
@@ -233,14 +252,10 @@ def write_report(out: str, settings, figures: dict[str, list[str]], config) -> s
     difficulty = storage.read_jsonl(os.path.join(out, "difficulty.jsonl"))
     if difficulty:
         for design, types in difficulty_by_type(difficulty).items():
-            hardest = [t for t, v in types.items() if v == max(types.values())]
-            verdict = ("box tasks are the hardest, as the paper found" if hardest == ["box"]
-                       else "no type is harder than another" if len(hardest) == len(types)
-                       else f"the hardest are {' and '.join(hardest)} tasks, where the paper "
-                       "found box tasks hardest")
-            lines.append(f"- Difficulty, {design}: mean first step translated right, by type: "
-                         + ", ".join(f"{t} {v:.1f}" for t, v in types.items())
-                         + f"; {verdict}.")
+            lines.append(f"- Difficulty, {design}: mean first step translated right, by type "
+                         "[95% CI]: " + ", ".join(f"{t} {m:.1f} [{lo:.1f}, {hi:.1f}]"
+                                                  for t, (m, lo, hi) in types.items())
+                         + f"; {difficulty_verdict(types)}.")
     path = os.path.join(out, "REPORT.md")
     storage.write_atomic(path, "\n".join(lines) + "\n")
     return path
