@@ -250,7 +250,7 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         from goalgebra.plots import write_figures
         from goalgebra.report import write_report
 
-        figures = write_figures(out, settings)
+        figures = write_figures(out)
         report = write_report(out, settings, figures, config)
         storage.write_json(os.path.join(out, "metadata.json"),
                            {**meta, "finished": time.strftime("%Y-%m-%d %H:%M:%S")})

@@ -167,8 +167,14 @@ def plot_fig4(difficulty: list[dict], out: str) -> list[str]:
     return paths
 
 
-def write_figures(out: str, settings) -> dict[str, list[str]]:
-    """Every figure a reproduce folder's results allow, into ``out/figures``."""
+def is_reproduce_folder(folder: str) -> bool:
+    return os.path.isfile(os.path.join(folder, "metadata.json")) and \
+        os.path.isdir(os.path.join(folder, "serial"))
+
+
+def write_figures(out: str) -> dict[str, list[str]]:
+    """Every figure a reproduce folder's results allow, into ``out/figures``; what ``reproduce``
+    draws at its end and ``goalgebra plot`` redraws from the files."""
     from goalgebra import storage
 
     figures = os.path.join(out, "figures")
@@ -178,8 +184,8 @@ def write_figures(out: str, settings) -> dict[str, list[str]]:
     difficulty = storage.read_jsonl(os.path.join(out, "difficulty.jsonl"))
     if difficulty:
         made["fig4"] = plot_fig4(difficulty, figures)
-    best = [os.path.join(serial_dir, s.name) for s in settings
-            if s.name.startswith("best-") and load_trials(os.path.join(serial_dir, s.name))]
+    best = [os.path.join(serial_dir, name) for name in sorted(os.listdir(serial_dir))
+            if name.startswith("best-") and load_trials(os.path.join(serial_dir, name))]
     if best:
         path = os.path.join(figures, "zero_shot.png")
         plot_serial(best, path)

@@ -33,3 +33,22 @@ def test_plot_of_a_folder_whose_only_trial_is_torn_says_so(tmp_path):
     warning, error = result.stderr.strip().splitlines()  # the dropped line, then the refusal
     assert result.returncode == 2 and "line 1 is incomplete" in warning
     assert error.endswith("holds no finished trial")
+
+
+def test_plot_redraws_a_reproduce_folders_figures_from_its_files(tmp_path):
+    """The quick run kept in benchmarks/results, its figures deleted: plot draws them again."""
+    import shutil
+    from pathlib import Path
+
+    kept = Path(__file__).parent.parent / "benchmarks" / "results" / "reproduce-quick"
+    run = tmp_path / "reproduce"
+    shutil.copytree(kept, run, ignore=shutil.ignore_patterns("figures"))
+    result = cli("plot", str(run))
+    assert result.returncode == 0, result.stderr
+    for name in ("fig3", "fig3f", "fig4"):
+        for ext in ("png", "pdf", "csv"):
+            assert (run / "figures" / f"{name}.{ext}").stat().st_size > 0
+    assert (run / "figures" / "zero_shot.png").read_bytes()[:4] == b"\x89PNG"
+    fig4 = (run / "figures" / "fig4.csv").read_text().splitlines()
+    assert len(fig4) == 1 + 2 * 18  # a row per design and task
+    assert fig4 == (kept / "figures" / "fig4.csv").read_text().splitlines()  # as reproduce drew
