@@ -476,6 +476,7 @@ def plot_fig3f(out: str, figures: str) -> list[str]:
         ax.set(xlabel="task position in the series", ylabel=f"{unit} per task (mean ± std)",
                title=f"(f) baseline vs compositional: {unit}")
         ax.set_yscale("symlog", linthresh=1)
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     paths = _save(fig, figures, "fig3f", rows)
