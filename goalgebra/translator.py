@@ -211,17 +211,16 @@ def _from_minilm(translator: AlgebraDecoder, meta: dict, path: str) -> set[str]:
     if record is None:
         return set()
     base = _minilm_base(translator.config)
+    model = translator.model.state_dict()
     names = record.get("tensors") if isinstance(record, dict) else None
-    if base is None or not isinstance(names, list) or not set(names) <= base[1].keys():
+    if base is None or not isinstance(names, list) or \
+            not set(names) <= base[1].keys() & model.keys():
         raise TranslatorError(f"{path}/{META} is corrupt: a bad 'minilm' entry")
     if record.get("sha256") != base[0]:
         raise TranslatorError(f"{path} was saved against other MiniLM weights than the "
                               f"installed ones (sha256 {str(record.get('sha256'))[:12]}...)")
-    model = translator.model.state_dict()
     with torch.no_grad():
         for name in names:
-            if name not in model:
-                raise TranslatorError(f"{path}/{META} is corrupt: no weight {name!r}")
             model[name].copy_(base[1][name])
     return set(names)
 

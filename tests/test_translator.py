@@ -134,6 +134,11 @@ def test_a_translator_saved_against_minilm_keeps_what_it_changed_and_checks_its_
                        tr.model.encoder.encoder.layer[0].output.dense.bias)
     assert torch.equal(back.model.encoder.embeddings.word_embeddings.weight,
                        bert.embeddings.word_embeddings.weight)
+    forged = json.loads(json.dumps(meta))
+    forged["minilm"]["tensors"].append("encoder.pooler.dense.weight")  # MiniLM has it; not ours
+    forge(folder, "translator.json", json.dumps(forged).encode())
+    with pytest.raises(TranslatorError, match="a bad 'minilm' entry"):
+        load_translator(folder)
     meta["minilm"]["sha256"] = "0" * 64
     forge(folder, "translator.json", json.dumps(meta).encode())
     with pytest.raises(TranslatorError, match="saved against other MiniLM weights"):
