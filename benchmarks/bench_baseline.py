@@ -1,0 +1,69 @@
+"""The baseline's training speed: one task of ``--max-steps`` steps (an unsolved task runs to
+the cap, as most of the series' do), with Adam's fused kernel against its per-tensor loop,
+alternated in one run so that both see the same machine load.
+
+    .venv/bin/python benchmarks/bench_baseline.py --max-steps 3000 --repeats 3
+
+Each repeat starts a fresh learner from the same seed on the same task; the rows are the
+medians over repeats of wall seconds for the task, milliseconds per gradient update (the
+whole task's time over its updates, so checks and acting are included), and the loss-free
+outcome (steps, updates) that both must share.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from goalgebra.algebra import CONJUNCTIONS
+from goalgebra.baseline import BaselineConfig, Learner, learn_task
+from goalgebra.env import PickUpObjEnv
+from goalgebra.rollout import ROOMS, RoomBatch
+
+
+def one_task(config: BaselineConfig, fused: bool, task: str) -> tuple[float, dict]:
+    room = {"num_distractors": config.num_distractors, "obs_type": config.obs_type,
+            "room_size": config.room_size}
+    torch.manual_seed(0)
+    learner = Learner(config, PickUpObjEnv(**room).observation_space.shape)
+    if not fused:
+        learner.optimizer = torch.optim.Adam(learner.net.parameters(), lr=config.lr,
+                                             foreach=True)
+    rooms, check_rooms = RoomBatch(config.num_envs, **room), RoomBatch(ROOMS, **room)
+    start = time.perf_counter()
+    result = learn_task(learner, task, config, np.random.default_rng(0), rooms, check_rooms, 7)
+    return time.perf_counter() - start, result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--max-steps", type=int, default=3000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (a worker's)")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    config = BaselineConfig(max_steps=args.max_steps)
+    times: dict[str, list[float]] = {"fused": [], "foreach": []}
+    results: dict[str, dict] = {}
+    for _ in range(args.repeats):
+        for name in times:
+            wall, results[name] = one_task(config, name == "fused", CONJUNCTIONS[3])
+            times[name].append(wall)
+    print(f"one task of {args.max_steps:,} steps ('{CONJUNCTIONS[3]}'), {args.threads} thread(s), "
+          f"medians of {args.repeats}\n")
+    print("| Adam | wall s | ms per update | steps | updates |\n|---|---|---|---|---|")
+    for name, walls in times.items():
+        wall, r = statistics.median(walls), results[name]
+        print(f"| {name} | {wall:.1f} | {1e3 * wall / max(r['updates'], 1):.2f} | "
+              f"{r['steps']:,} | {r['updates']:,} |")
+    ratio = statistics.median(f / g for f, g in zip(times["foreach"], times["fused"],
+                                                    strict=True))
+    print(f"\nforeach / fused wall time (median of per-repeat ratios): {ratio:.2f}")
+
+
+if __name__ == "__main__":
+    main()
