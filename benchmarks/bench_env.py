@@ -1,9 +1,11 @@
-"""Environment and exact-policy rollout throughput, on one core.
+"""Environment and composed-policy rollout throughput, on one core.
 
-    .venv/bin/python benchmarks/bench_env.py [--repeats 5] [--steps 20000]
+    .venv/bin/python benchmarks/bench_env.py [--repeats 5] [--steps 20000] [--run DIR]
 
 Prints a Markdown table of median env steps per second (episode resets included: with the
-exact policy episodes last ~5 steps, so room generation counts).
+exact policy episodes last ~5 steps, so room generation counts). With ``--run`` (a
+train-values folder) also the learned composed policy, evaluating the goals present in each
+room (the default) and, for comparison, all 18 goals.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import torch
 
 import goalgebra  # noqa: F401  (registers the environments)
 from goalgebra.algebra import CONJUNCTIONS
+from goalgebra.dqn_run import values_of
 from goalgebra.env import PickUpObjEnv
 from goalgebra.exact import ExactValues
 from goalgebra.rollout import RoomBatch
@@ -46,9 +49,8 @@ def vector_steps(num_envs: int, steps: int) -> float:
     return (steps // num_envs) * num_envs / (time.perf_counter() - start)
 
 
-def exact_rollouts(num_distractors: int, episodes_per_task: int, num_envs: int = 32) -> float:
+def rollouts(values, num_distractors: int, episodes_per_task: int, num_envs: int = 32) -> float:
     batch = RoomBatch(num_envs, num_distractors=num_distractors)
-    values = ExactValues()
     start = time.perf_counter()
     total = 0
     for task in CONJUNCTIONS:
@@ -61,6 +63,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--run", help="a train-values folder: add its learned composed policy")
     args = parser.parse_args()
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
     torch.set_num_threads(1)
@@ -74,10 +77,20 @@ def main() -> None:
         "PickUpObj symbolic, SyncVectorEnv x16, random actions":
             lambda: vector_steps(16, args.steps),
         "exact composed policy, RoomBatch x32, 1 distractor":
-            lambda: exact_rollouts(1, args.steps // 90),
+            lambda: rollouts(ExactValues(), 1, args.steps // 90),
         "exact composed policy, RoomBatch x32, 4 distractors":
-            lambda: exact_rollouts(4, args.steps // 90),
+            lambda: rollouts(ExactValues(), 4, args.steps // 90),
     }
+    if args.run:
+        learned = values_of(args.run)
+
+        def every_goal(obs, present=None):
+            return learned(obs)
+        for d in (1, 4):
+            cases[f"learned composed policy, RoomBatch x32, {d} distractor(s), goals present"] = \
+                lambda d=d: rollouts(learned, d, args.steps // 90)
+            cases[f"learned composed policy, RoomBatch x32, {d} distractor(s), all 18 goals"] = \
+                lambda d=d: rollouts(every_goal, d, args.steps // 90)
     print(f"| case | env steps/s (median of {args.repeats}) | min | max |")
     print("|---|---:|---:|---:|")
     for name, case in cases.items():

@@ -240,7 +240,7 @@ def stop_rule_scores(learner: Learner, config: DQNConfig) -> tuple[float | None,
             continue
 
         def policy(obs, present, name=name):
-            return greedy_actions(values(obs)[name], present).numpy()
+            return greedy_actions(values(obs, present)[name], present).numpy()
 
         task = name if name in PRIMITIVES else ANY_OBJECT
         episodes = batch.run(policy, task, config.eval_episodes, seed=EVAL_SEED)

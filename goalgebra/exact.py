@@ -171,7 +171,9 @@ class ExactValues:
             q = np.where(ends_now, q, np.maximum(q, endless))
         return q.astype(np.float32)
 
-    def __call__(self, obs: np.ndarray) -> dict[str, torch.Tensor]:
+    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None
+                 ) -> dict[str, torch.Tensor]:
+        """Every goal's values (``present`` is not needed: a layout's values are cached)."""
         steps, kinds = self.state_steps(obs)
         r = self.rewards
         q_max = self._goal_values(steps, kinds, np.full(NUM_GOALS, r.success))

@@ -87,13 +87,20 @@ def build_network(network: str, obs_type: str, obs_shape: tuple[int, ...], num_h
     return SharedQNetwork((2 * obs_shape[0] - 3) ** 2, num_heads, hidden)
 
 
-def all_goal_q(net: nn.Module, obs: torch.Tensor) -> torch.Tensor:
-    """``[B, goals, heads, actions]`` for every goal."""
+def all_goal_q(net: nn.Module, obs: torch.Tensor,
+               present: torch.Tensor | None = None) -> torch.Tensor:
+    """``[B, goals, heads, actions]`` for every goal, or, given ``present [B, goals]``, for
+    the goals present only (zeros elsewhere): a room holds 2 of the 18 goals with one
+    distractor, and the greedy policy looks at those alone."""
     b = len(obs)
-    rows = torch.arange(b, device=obs.device).repeat_interleave(NUM_GOALS)
-    goals = torch.arange(NUM_GOALS, device=obs.device).repeat(b)
-    return net(obs, rows, goals).view(b, NUM_GOALS, net.num_heads, NUM_ACTIONS)
-
+    if present is None:
+        rows = torch.arange(b, device=obs.device).repeat_interleave(NUM_GOALS)
+        goals = torch.arange(NUM_GOALS, device=obs.device).repeat(b)
+        return net(obs, rows, goals).view(b, NUM_GOALS, net.num_heads, NUM_ACTIONS)
+    rows, goals = torch.nonzero(present, as_tuple=True)
+    q = torch.zeros(b, NUM_GOALS, net.num_heads, NUM_ACTIONS, device=obs.device)
+    q[rows, goals] = net(obs, rows, goals)
+    return q
 
 
 class LearnedValues:
@@ -104,15 +111,16 @@ class LearnedValues:
         self.learners, self.device = learners, device
 
     @torch.no_grad()
-    def __call__(self, obs: np.ndarray) -> dict[str, torch.Tensor]:
+    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None
+                 ) -> dict[str, torch.Tensor]:
         x = torch.as_tensor(np.asarray(obs), device=self.device)
+        mask = None if present is None else torch.as_tensor(np.asarray(present), dtype=torch.bool,
+                                                            device=self.device)
         values = {}
         for learner in self.learners:
-            q = all_goal_q(learner.net, x)
+            q = all_goal_q(learner.net, x, mask)
             values.update({name: q[:, :, i].cpu() for i, name in enumerate(learner.names)})
         return values
-
-
 
 
 class NatureCNN(nn.Module):

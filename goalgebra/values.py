@@ -17,7 +17,11 @@ from goalgebra.algebra import And, Expr, Not, Or, Prim, as_expr
 
 
 class ValueFunctions(Protocol):
-    def __call__(self, obs: np.ndarray) -> Mapping[str, torch.Tensor]: ...
+    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None
+                 ) -> Mapping[str, torch.Tensor]:
+        """Q ``[B, goals, actions]`` per name; given ``present [B, goals]``, the values at
+        goals not present may be any finite number (a policy masks them out)."""
+        ...
 
 
 def compose(expr: Expr, q: Mapping[str, torch.Tensor]) -> torch.Tensor:
@@ -53,5 +57,5 @@ class ComposedPolicy:
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray, goals_present: np.ndarray) -> np.ndarray:
-        q = compose(self.expr, self.values(obs))
+        q = compose(self.expr, self.values(obs, goals_present))
         return greedy_actions(q, goals_present).cpu().numpy()

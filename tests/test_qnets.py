@@ -30,3 +30,32 @@ def test_egocentric_view_turns_with_the_agent():
         right = (-dy, dx)  # minigrid's y axis points down
         _, kind = view_with_object_at(3 + right[0], 3 + right[1])
         assert kind[0, center, center + 1] >= 0
+
+
+def test_values_of_the_goals_present_match_every_goals_and_so_do_the_actions():
+    """Given the goals present in each room, LearnedValues evaluates those goals only: their
+    values are the full evaluation's, the rest are zeros, and the composed policy picks the
+    same action in every room for every task (the full evaluation is the oracle)."""
+    from goalgebra.algebra import CONJUNCTIONS, EXTENDED, VALUE_FUNCTIONS, as_expr
+    from goalgebra.dqn import Learner
+    from goalgebra.qnets import LearnedValues, SharedQNetwork
+    from goalgebra.rollout import RoomBatch
+    from goalgebra.values import compose, greedy_actions
+
+    torch.manual_seed(0)
+    net = SharedQNetwork(11 ** 2, len(VALUE_FUNCTIONS), 64)
+    values = LearnedValues([Learner(list(VALUE_FUNCTIONS), net, net, None)])
+    for distractors in (1, 4):
+        rooms = RoomBatch(24, num_distractors=distractors)
+        for i in range(24):
+            rooms.reset_room(i, seed=100 * distractors + i, task=CONJUNCTIONS[i % 18])
+        present = rooms.present.copy()
+        assert present.any(1).all() and not present.all(1).any()
+        full, some = values(rooms.obs), values(rooms.obs, present)
+        for name in VALUE_FUNCTIONS:
+            torch.testing.assert_close(some[name][present], full[name][present])
+            assert (some[name][~present] == 0).all()
+        for task in CONJUNCTIONS + EXTENDED:
+            expr = as_expr(task)
+            assert torch.equal(greedy_actions(compose(expr, some), present),
+                               greedy_actions(compose(expr, full), present)), task
