@@ -87,9 +87,9 @@ def build_network(network: str, obs_type: str, obs_shape: tuple[int, ...], num_h
     return SharedQNetwork((2 * obs_shape[0] - 3) ** 2, num_heads, hidden)
 
 
-def all_goal_q(net: nn.Module, obs: torch.Tensor,
-               present: torch.Tensor | None = None) -> torch.Tensor:
-    """``[B, goals, heads, actions]`` for every goal, or, given ``present [B, goals]``, for
+def goal_q(net: nn.Module, obs: torch.Tensor,
+           present: torch.Tensor | None = None) -> torch.Tensor:
+    """``[B, goals, heads, actions]``: for every goal, or, given ``present [B, goals]``, for
     the goals present only (zeros elsewhere): a room holds 2 of the 18 goals with one
     distractor, and the greedy policy looks at those alone."""
     b = len(obs)
@@ -118,7 +118,7 @@ class LearnedValues:
                                                             device=self.device)
         values = {}
         for learner in self.learners:
-            q = all_goal_q(learner.net, x, mask)
+            q = goal_q(learner.net, x, mask)
             values.update({name: q[:, :, i].cpu() for i, name in enumerate(learner.names)})
         return values
 
