@@ -6,8 +6,8 @@ alternated in one run so that both see the same machine load.
 
 Each repeat starts a fresh learner from the same seed on the same task; the rows are the
 medians over repeats of wall seconds for the task, milliseconds per gradient update (the
-whole task's time over its updates, so checks and acting are included), and the loss-free
-outcome (steps, updates) that both must share.
+whole task's time over its updates, so checks and acting are included), and the task's
+outcome (steps, updates), which both kernels must reach alike.
 """
 
 from __future__ import annotations
