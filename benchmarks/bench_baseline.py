@@ -41,8 +41,10 @@ def one_task(config: BaselineConfig, fused: bool, task: str) -> tuple[float, dic
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--max-steps", type=int, default=3000)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--max-steps", type=int, default=3000,
+                        help="training steps of the task (it is not solved so early)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="alternated repeats of each kernel")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (a worker's)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
