@@ -363,6 +363,12 @@ def save(learner: Learner, rng: np.random.Generator, record: dict, folder: str) 
                    os.path.join(tmp, "replay.safetensors"))
 
 
+def trial_setting(config: dict) -> dict:
+    """What a trial's numbers depend on: the configuration less the number of trials, so that
+    a run asked for more trials resumes the ones it holds."""
+    return {k: v for k, v in config.items() if k != "trials"}
+
+
 def restore(learner: Learner, rng: np.random.Generator, folder: str) -> dict:
     """Load what ``save`` wrote into ``learner`` and ``rng``; returns the trial's record.
     CheckpointError (one line) for a folder that does not fit."""
@@ -373,7 +379,9 @@ def restore(learner: Learner, rng: np.random.Generator, folder: str) -> dict:
     version = storage.read_version(folder, "baseline trial")
     meta = version[1]["meta"]
     try:
-        if from_dict(BaselineConfig, meta["config"], "its config") != learner.config:
+        saved = from_dict(BaselineConfig, meta["config"], "its config")
+        if trial_setting(dataclasses.asdict(saved)) != \
+                trial_setting(dataclasses.asdict(learner.config)):
             raise ValueError("it was made with other settings")
         weights = load_file(storage.verified(version, "model.safetensors"))
         storage.load_module(learner.net, weights, "net")
@@ -410,12 +418,9 @@ def todo(config: BaselineConfig, out: str) -> list[int]:
     from goalgebra.serial import load_trials
 
     path = os.path.join(out, "config.json")
-
-    def setting(data: dict) -> dict:
-        return {k: v for k, v in data.items() if k != "trials"}
     if os.path.exists(path) and load_trials(out) and \
-            setting(storage.read_json(path).get("baseline", {})) != \
-            setting(dataclasses.asdict(config)):
+            trial_setting(storage.read_json(path).get("baseline", {})) != \
+            trial_setting(dataclasses.asdict(config)):
         raise ValueError(f"{out} holds trials of another configuration; choose another --out")
     storage.write_json(path, {"baseline": dataclasses.asdict(config)})
     done = {r["trial"] for r in load_trials(out)}

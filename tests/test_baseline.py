@@ -55,10 +55,12 @@ def test_a_killed_trial_resumes_without_losing_finished_tasks(tmp_path):
     proc.wait(timeout=300)
     saved = os.path.join(out, "trial-0")
     assert proc.returncode == -9 and os.listdir(saved)
-    lines = []
-    record = run_baseline(config, out, log=lines.append)[0]
-    assert len(record["steps"]) == 2 and not any("task  1" in line for line in lines)
-    assert any("task  2" in line for line in lines)
+    lines = []  # asked for one more trial now: the count of trials is not a trial's setting
+    records = run_baseline(dataclasses.replace(config, trials=2), out, log=lines.append)
+    assert [len(r["steps"]) for r in records] == [2, 2]
+    assert not any("trial 0 task  1" in line for line in lines)
+    assert any("trial 0 task  2" in line for line in lines)
+    assert any("trial 1 task  1" in line for line in lines)
 
 
 def test_the_paper_preset_runs_on_a_tiny_budget(tmp_path):
