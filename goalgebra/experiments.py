@@ -209,19 +209,32 @@ def metadata(config: ReproduceConfig) -> dict:
             "started": time.strftime("%Y-%m-%d %H:%M:%S")}
 
 
-class Progress:
-    """One line per finished job, with what is left and a time estimate (rough: jobs differ
-    in length)."""
+# Rough seconds a job takes on one core of the 2-core CPU, from the runs in RESULTS: a baseline
+# training step ~17 ms; a step of the paper's control ~0.25 s with env feedback (its 400
+# rollouts) and ~0.1 s with logic feedback; a task of the best design ~0.1 s and ~0.05 s.
+# They order the jobs (the longest first) and weigh the time-left estimate, whose jobs differ
+# in length by 10,000 times (a baseline trial ~1.6 hours, a best-design trial ~1 s).
+BASELINE_STEP_S = 0.017
+CONTROL_STEP_S = {"env": 0.25, "logic": 0.1}
+BEST_TASK_S = {"env": 0.1, "logic": 0.05}
 
-    def __init__(self, total: int, workers: int, log: Callable[[str], None]):
-        self.total, self.done, self.workers, self.log = total, 0, workers, log
+
+class Progress:
+    """One line per finished job, with what is left and the time it needs: the time so far
+    per second of the finished jobs' estimated cost (high while long jobs are still running,
+    since their part done is not counted)."""
+
+    def __init__(self, costs: list[float], log: Callable[[str], None]):
+        self.costs, self.done, self.done_cost, self.log = costs, 0, 0.0, log
         self.start = time.perf_counter()
 
-    def __call__(self, what: str) -> None:
+    def __call__(self, k: int, what: str) -> None:
         self.done += 1
+        self.done_cost += self.costs[k]
         elapsed = time.perf_counter() - self.start
-        left = elapsed / self.done * (self.total - self.done)
-        self.log(f"[{self.done}/{self.total}] {what}; about {left / 60:.0f} min left")
+        left = elapsed * (sum(self.costs) - self.done_cost) / max(self.done_cost, 1e-9)
+        when = f"{left / 60:.0f} min" if left < 6000 else f"{left / 3600:.1f} h"
+        self.log(f"[{self.done}/{len(self.costs)}] {what}; about {when} left")
 
 
 def reproduce(config: ReproduceConfig, out: str, executor: str = "process", workers: int = 2,
@@ -242,10 +255,10 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         log(f"{len(jobs)} jobs to run: " + ", ".join(
             f"{sum(j.kind == k for j in jobs)} {k}" for k in ("serial", "baseline",
                                                             "difficulty")))
-        progress = Progress(len(jobs), workers, log)
+        progress = Progress([j.cost for j in jobs], log)
         for k, result in run_jobs(run_job, [(j.kind, j.args) for j in jobs], executor,
                                   workers, address):
-            progress(jobs[k].done(result))
+            progress(k, jobs[k].done(result))
         _leave_translator(out, translator_home)
         from goalgebra.plots import write_figures
         from goalgebra.report import write_report
@@ -263,7 +276,7 @@ class Job:
 
     kind: str  # serial | difficulty | baseline
     args: tuple
-    cost: float  # a rough relative duration, to start the longest first
+    cost: float  # rough seconds on one core (above), to start the longest first
     done: Callable[[dict], str]  # files the result, returns a progress line
 
 
@@ -288,8 +301,9 @@ def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack
         storage.write_json(os.path.join(folder, "config.json"), dataclasses.asdict(s.config))
         done = {r["trial"] for r in load_trials(folder)}
         save_first = s.name.startswith(("best-pretrained-logic", "extended"))  # for follow
-        cost = s.config.tasks * (s.config.finetune.max_steps if s.name.startswith("control")
-                                 else 5) * (2 if s.config.finetune.feedback == "env" else 1)
+        tune = s.config.finetune
+        cost = s.config.tasks * (tune.max_steps * CONTROL_STEP_S[tune.feedback]
+                                 if s.name.startswith("control") else BEST_TASK_S[tune.feedback])
         for i in range(s.config.trials):
             if i in done:
                 continue
@@ -317,8 +331,10 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
             storage.append_jsonl(path, {"design": design, **result})
             return (f"difficulty {design} '{mission_of(result['task'])}' trial "
                     f"{result['trial']}: right at step {result['first_right']}")
-        jobs.append(Job("difficulty", args, config.difficulty_max_steps
-                        if design == "paper" else 5, filed))
+        # the control stops at its first check that finds it right, most often the first
+        steps = min(config.difficulty_max_steps, config.control_check_every)
+        jobs.append(Job("difficulty", args, steps * CONTROL_STEP_S["logic"] if design == "paper"
+                        else BEST_TASK_S["logic"], filed))
     return jobs
 
 
@@ -337,7 +353,8 @@ def _baseline_jobs(config: ReproduceConfig, out: str, locks: ExitStack,
         add_trial(folder, record)
         return f"baseline trial {record['trial']}: steps {record['steps']}"
     return [Job("baseline", (baseline, i, folder, verbose),
-                baseline.tasks * baseline.max_steps / 20, filed) for i in todo(baseline, folder)]
+                baseline.tasks * baseline.max_steps * BASELINE_STEP_S, filed)
+            for i in todo(baseline, folder)]
 
 
 def _leave_translator(out: str, home: str | None) -> None:

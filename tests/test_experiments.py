@@ -6,7 +6,8 @@ import os
 import time
 from pathlib import Path
 
-from goalgebra.experiments import PRESETS, ReproduceConfig, grid, reproduce
+from goalgebra import experiments
+from goalgebra.experiments import PRESETS, Progress, ReproduceConfig, grid, reproduce
 from goalgebra.serial import load_trials
 
 
@@ -59,3 +60,30 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     again = []
     reproduce(config, out, executor="inline", log=again.append, translator_home=home)
     assert "0 jobs to run: 0 serial, 0 baseline, 0 difficulty" in again
+
+
+def test_time_left_weighs_the_jobs_by_their_estimated_cost(monkeypatch):
+    """A long job done in 3,000 s, two jobs a tenth as long left: 600 s, not the 6,000 s that
+    counting jobs would say; hours once it is long."""
+    clock = iter([0.0, 3000.0, 3300.0])
+    monkeypatch.setattr(experiments.time, "perf_counter", lambda: next(clock))
+    lines = []
+    progress = Progress([6000.0, 600.0, 600.0], lines.append)
+    progress(0, "baseline trial 4")
+    progress(2, "control trial 1")
+    assert lines == ["[1/3] baseline trial 4; about 10 min left",
+                     "[2/3] control trial 1; about 5 min left"]
+    clock = iter([0.0, 1.0])
+    lines.clear()
+    Progress([1.0, 10_000.0], lines.append)(0, "best trial 0")
+    assert lines == ["[1/2] best trial 0; about 2.8 h left"]
+
+
+def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
+    """Calibration against RESULTS' runs on this CPU (one trial a core): a baseline trial of
+    18 tasks took 5,528 and 6,056 s; the paper's control with env feedback on all 18 tasks
+    1,080-1,598 s a trial. Long jobs first and the time left both rest on these."""
+    paper = PRESETS["paper"]
+    baseline = paper.baseline_tasks * paper.baseline_max_steps * experiments.BASELINE_STEP_S
+    control = paper.control_tasks * paper.control_max_steps * experiments.CONTROL_STEP_S["env"]
+    assert 6056 / 2 < baseline < 5528 * 2 and 1598 / 2 < control < 1080 * 2
