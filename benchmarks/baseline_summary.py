@@ -3,7 +3,7 @@
 then the figures the issue asks for (share of tasks at the cap, mean steps on the tasks it
 learned, cost and wall time per trial).
 
-    .venv/bin/python benchmarks/baseline_summary.py runs/baseline-4x18
+    .venv/bin/python benchmarks/baseline_summary.py runs/reproduce-paper/baseline
 """
 
 from __future__ import annotations

@@ -210,10 +210,11 @@ def metadata(config: ReproduceConfig) -> dict:
 
 
 # Rough seconds a job takes on one core of the 2-core CPU, from the runs in RESULTS: a baseline
-# training step ~17 ms; a step of the paper's control ~0.25 s with env feedback (its 400
-# rollouts) and ~0.1 s with logic feedback; a task of the best design ~0.1 s and ~0.05 s.
-# They order the jobs (the longest first) and weigh the time-left estimate, whose jobs differ
-# in length by 10,000 times (a baseline trial ~1.6 hours, a best-design trial ~1 s).
+# training step ~17 ms; a step of the paper's control ~0.25 s with env feedback (50 rollouts
+# per distinct expression sampled) and ~0.1 s with logic feedback; a task of the best design
+# ~0.1 s and ~0.05 s. They order the jobs (the longest first) and weigh the time-left
+# estimate, whose jobs differ in length by 10,000 times (a baseline trial ~1.6 hours, a
+# best-design trial ~1 s).
 BASELINE_STEP_S = 0.017
 CONTROL_STEP_S = {"env": 0.25, "logic": 0.1}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
