@@ -226,14 +226,14 @@ class Progress:
     since their part done is not counted)."""
 
     def __init__(self, costs: list[float], log: Callable[[str], None]):
-        self.costs, self.done, self.done_cost, self.log = costs, 0, 0.0, log
-        self.start = time.perf_counter()
+        self.costs, self.total, self.done, self.done_cost = costs, sum(costs), 0, 0.0
+        self.log, self.start = log, time.perf_counter()
 
     def __call__(self, k: int, what: str) -> None:
         self.done += 1
         self.done_cost += self.costs[k]
         elapsed = time.perf_counter() - self.start
-        left = elapsed * (sum(self.costs) - self.done_cost) / max(self.done_cost, 1e-9)
+        left = elapsed * (self.total - self.done_cost) / max(self.done_cost, 1e-9)
         when = f"{left / 60:.0f} min" if left < 6000 else f"{left / 3600:.1f} h"
         self.log(f"[{self.done}/{len(self.costs)}] {what}; about {when} left")
 
