@@ -333,7 +333,8 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
             return (f"difficulty {design} '{mission_of(result['task'])}' trial "
                     f"{result['trial']}: right at step {result['first_right']}")
         # the control stops at its first check that finds it right, most often the first
-        steps = min(config.difficulty_max_steps, config.control_check_every)
+        tune, check_every = args[1], args[4]
+        steps = min(tune.max_steps, check_every)
         jobs.append(Job("difficulty", args, steps * CONTROL_STEP_S["logic"] if design == "paper"
                         else BEST_TASK_S["logic"], filed))
     return jobs
