@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 
 from goalgebra.algebra import (
@@ -52,6 +53,14 @@ def _at_least(minimum: int):
 
 
 _positive, _count = _at_least(1), _at_least(0)
+
+
+def duration(text: str) -> float:
+    """An argparse type: seconds, from ``5400``, ``90m``, ``2.5h`` or ``30s``."""
+    match = re.fullmatch(r"\s*(\d+(?:\.\d*)?)\s*([smh]?)\s*", text)
+    if not match:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a duration (such as 5400, 90m, 2.5h)")
+    return float(match[1]) * {"": 1, "s": 1, "m": 60, "h": 3600}[match[2]]
 
 
 # --- options shared by several commands -------------------------------------------------------
@@ -386,7 +395,7 @@ def cmd_reproduce(args) -> None:
 
     config = with_overrides(PRESETS[args.preset], args)
     report = reproduce(config, args.out, executor=args.executor, workers=args.workers,
-                       address=args.address, log=_quiet(args))
+                       address=args.address, log=_quiet(args), time_limit=args.time_limit)
     print(f"report in {report}; figures in {os.path.join(args.out, 'figures')}")
 
 
@@ -466,6 +475,10 @@ def _reproduce_options(p: argparse.ArgumentParser) -> None:
     _executor_options(p)
     p.add_argument("--out", default=os.path.join("runs", "reproduce"), metavar="DIR",
                    help="folder for everything (default: runs/reproduce)")
+    p.add_argument("--time-limit", type=duration, metavar="T",
+                   help="wall time of this run (5400, 90m, 2.5h): no job starts that its "
+                        "estimated cost says would end after it; the report then holds what "
+                        "is finished, and the same command goes on (default: none)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(command_fn=cmd_reproduce)
 

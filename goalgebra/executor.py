@@ -4,7 +4,8 @@ default, one job per core), a Ray cluster (``pip install goalgebra[ray]``), or t
     for index, result in run_jobs(trial_job, jobs, executor="process", workers=2): ...
 
 Each job is seeded by its own arguments, so the same jobs give the same results on every
-executor (each runs with one torch thread).
+executor (each runs with one torch thread). Jobs start in their order, one as each worker
+frees, so that ``admit`` can decide at that moment whether a job still starts (a time limit).
 """
 
 from __future__ import annotations
@@ -46,41 +47,56 @@ def _exit_with_parent(parent: int) -> None:
 
 
 def run_jobs(fn: Callable, jobs: Sequence[tuple], executor: str = "process", workers: int = 2,
-             address: str | None = None) -> Iterator[tuple[int, Any]]:
+             address: str | None = None, admit: Callable[[int], bool] | None = None
+             ) -> Iterator[tuple[int, Any]]:
     """Yield ``(index, fn(*jobs[index]))`` as each job finishes. ``fn`` must be importable
-    (a module-level function) for the process pool and Ray."""
+    (a module-level function) for the process pool and Ray. ``admit(index)``, asked when a
+    job's turn comes, False: that job is left out (never started, never yielded)."""
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, not {executor!r}")
     if not jobs:
         return
+    turns = iter(range(len(jobs)))
+
+    def next_job() -> int | None:
+        return next((i for i in turns if admit is None or admit(i)), None)
     if executor == "inline":
-        for i, args in enumerate(jobs):
-            yield i, _one_thread(fn, args)
+        while (i := next_job()) is not None:
+            yield i, _one_thread(fn, jobs[i])
     elif executor == "process":
-        yield from _process_pool(fn, jobs, workers)
+        yield from _process_pool(fn, jobs, workers, next_job)
     else:
-        yield from _ray(fn, jobs, workers, address)
+        yield from _ray(fn, jobs, workers, address, next_job)
 
 
-def _process_pool(fn: Callable, jobs: Sequence[tuple], workers: int) -> Iterator[tuple[int, Any]]:
+def _process_pool(fn: Callable, jobs: Sequence[tuple], workers: int,
+                  next_job: Callable[[], int | None]) -> Iterator[tuple[int, Any]]:
     # spawn, not fork: a forked child inherits torch's thread pool state and can hang in it
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context,
+    workers = min(workers, len(jobs))
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context,
                              initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-        pending = {pool.submit(_one_thread, fn, args): i for i, args in enumerate(jobs)}
+        pending: dict = {}
+
+        def fill() -> None:
+            while len(pending) < workers and (i := next_job()) is not None:
+                pending[pool.submit(_one_thread, fn, jobs[i])] = i
+        fill()
         try:
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    yield pending.pop(future), future.result()
+                finished = [(pending.pop(future), future) for future in done]
+                fill()  # before yielding: no worker waits on the caller
+                for i, future in finished:
+                    yield i, future.result()
         except BaseException:
             for future in pending:
                 future.cancel()
             raise
 
 
-def _ray(fn: Callable, jobs: Sequence[tuple], workers: int,
-         address: str | None) -> Iterator[tuple[int, Any]]:
+def _ray(fn: Callable, jobs: Sequence[tuple], workers: int, address: str | None,
+         next_job: Callable[[], int | None]) -> Iterator[tuple[int, Any]]:
     try:
         import ray
     except ImportError:
@@ -91,8 +107,13 @@ def _ray(fn: Callable, jobs: Sequence[tuple], workers: int,
                  include_dashboard=False, log_to_driver=False, logging_level="error")
     try:
         remote = ray.remote(num_cpus=1)(_one_thread)
-        pending = {remote.remote(fn, args): i for i, args in enumerate(jobs)}
-        while pending:
+        slots = max(1, int(ray.cluster_resources().get("CPU", workers)))
+        pending: dict = {}
+        while True:
+            while len(pending) < slots and (i := next_job()) is not None:
+                pending[remote.remote(fn, jobs[i])] = i
+            if not pending:
+                break
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 yield pending.pop(ref), ray.get(ref)

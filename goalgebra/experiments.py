@@ -218,6 +218,15 @@ def metadata(config: ReproduceConfig) -> dict:
 BASELINE_STEP_S = 0.017
 CONTROL_STEP_S = {"env": 0.25, "logic": 0.1}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
+# Under a time limit a job starts only while 1.25x its estimated cost fits in the time left:
+# the measured trials ran up to 1.2x their estimate (a control trial: 1,598 s against 1,350).
+COST_MARGIN = 1.25
+
+
+def fits(elapsed: float, cost: float, time_limit: float | None) -> bool:
+    """Whether a job of estimated ``cost`` seconds, started ``elapsed`` seconds into the run,
+    should end before ``time_limit`` (None: no limit)."""
+    return time_limit is None or elapsed + COST_MARGIN * cost <= time_limit
 
 
 class Progress:
@@ -234,15 +243,24 @@ class Progress:
         self.done_cost += self.costs[k]
         elapsed = time.perf_counter() - self.start
         left = elapsed * (self.total - self.done_cost) / max(self.done_cost, 1e-9)
-        when = f"{left / 60:.0f} min" if left < 6000 else f"{left / 3600:.1f} h"
-        self.log(f"[{self.done}/{len(self.costs)}] {what}; about {when} left")
+        self.log(f"[{self.done}/{len(self.costs)}] {what}; about {spoken(left)} left")
+
+
+def spoken(seconds: float) -> str:
+    """``"42 min"``, or hours from 100 minutes on."""
+    return f"{seconds / 60:.0f} min" if seconds < 6000 else f"{seconds / 3600:.1f} h"
 
 
 def reproduce(config: ReproduceConfig, out: str, executor: str = "process", workers: int = 2,
               address: str | None = None, log: Callable[[str], None] = print,
-              translator_home: str | None = None) -> str:
+              translator_home: str | None = None, time_limit: float | None = None) -> str:
     """Run (or resume) everything in ``out``; returns the path of the report. The best
-    pretrained translator is left in ``translator_home`` (default: where ``follow`` looks)."""
+    pretrained translator is left in ``translator_home`` (default: where ``follow`` looks).
+    ``time_limit`` (seconds from the start, values training included): no job starts that
+    would not end before it (by its estimated cost), so that a run under a wall-clock limit
+    (a cluster's, a lent machine's) stops with nothing half done; the figures and the report
+    are then drawn from what is finished, and the same call goes on."""
+    start = time.perf_counter()
     with storage.locked(out), ExitStack() as locks:
         meta = metadata(config)  # once: its "started" is this run's start
         storage.write_json(os.path.join(out, "metadata.json"), meta)
@@ -257,18 +275,29 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
             f"{sum(j.kind == k for j in jobs)} {k}" for k in ("serial", "baseline",
                                                             "difficulty")))
         progress = Progress([j.cost for j in jobs], log)
+        left_out: list[Job] = []
+
+        def admit(k: int) -> bool:
+            if fits(time.perf_counter() - start, jobs[k].cost, time_limit):
+                return True
+            left_out.append(jobs[k])
+            return False
         for k, result in run_jobs(run_job, [(j.kind, j.args) for j in jobs], executor,
-                                  workers, address):
+                                  workers, address, admit):
             progress(k, jobs[k].done(result))
+        if left_out:
+            log(f"time limit: {len(left_out)} jobs not started (about "
+                f"{spoken(sum(j.cost for j in left_out))} of one core's work); the same "
+                "command goes on with them")
         _leave_translator(out, translator_home)
         from goalgebra.plots import write_figures
         from goalgebra.report import write_report
 
-        figures = write_figures(out)
-        report = write_report(out, settings, figures, config)
+        now = time.strftime("%Y-%m-%d %H:%M:%S")
         storage.write_json(os.path.join(out, "metadata.json"),
-                           {**meta, "finished": time.strftime("%Y-%m-%d %H:%M:%S")})
-        return report
+                           {**meta, **({"stopped": now, "jobs_left": len(left_out)} if left_out
+                                       else {"finished": now})})
+        return write_report(out, settings, write_figures(out), config)
 
 
 @dataclass

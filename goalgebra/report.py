@@ -233,6 +233,10 @@ def write_report(out: str, settings, figures: dict[str, list[str]], config) -> s
     lines = [f"# goalgebra reproduce --preset {config.preset}", "",
              f"goalgebra {meta.get('goalgebra')} (commit {meta.get('git_commit')}), torch "
              f"{meta.get('torch')}, {meta.get('cpus')} CPUs; started {meta.get('started')}.",
+             *([] if "stopped" not in meta else [
+                 "", f"**Not finished**: stopped at its time limit ({meta['stopped']}) with "
+                 f"{meta['jobs_left']} jobs not started; the tables and figures hold the trials "
+                 "finished so far, and the same command goes on."]),
              "", "## Tasks learned in series", "",
              "Fewer training steps for task 2 and for the last task than for task 1 (mean over "
              "trials; 95% percentile-bootstrap intervals over trials), beside the paper's "

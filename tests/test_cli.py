@@ -57,6 +57,7 @@ def test_follow_acts_and_writes_a_gif(tmp_path):
     (["follow", "", "--grammar-parser"], "empty mission"),
     (["follow", "pick up the red ball", "--gif", "/no/such/folder/x.gif"], "does not exist"),
     (["follow", "pick up the red ball", "--model", "/no/such/model"], "no translator in"),
+    (["reproduce", "--time-limit", "2 days"], "'2 days' is not a duration"),
     (["frobnicate"], "invalid choice"),
     ([], "required"),
 ])
@@ -66,6 +67,13 @@ def test_bad_input_gets_one_line_and_exit_2(args, message):
     assert "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_durations_read_as_seconds():
+    from goalgebra.cli import duration
+
+    assert [duration(t) for t in ("5400", "90m", "2.5h", "30s", " 1h ")] == \
+        [5400.0, 5400.0, 9000.0, 30.0, 3600.0]
 
 
 @settings(max_examples=60)

@@ -36,6 +36,20 @@ def test_a_local_ray_gives_the_rows_of_this_process(inline_rows):
     assert rows("ray", workers=2) == inline_rows
 
 
+@pytest.mark.parametrize("executor", ["inline", "process"])
+def test_a_job_not_admitted_at_its_turn_never_starts(executor):
+    """One worker, a deadline 0.9 s in: the first job (1 s) is admitted, the next two are
+    asked only when it ends, too late. Asked all at once, up front, all three would run."""
+    start, asked = time.perf_counter(), []
+
+    def admit(i: int) -> bool:
+        asked.append(i)
+        return time.perf_counter() - start < 0.9
+    done = dict(run_jobs(time.sleep, [(1.0,), (0.0,), (0.0,)], executor, workers=1,
+                         admit=admit))
+    assert done == {0: None} and asked == [0, 1, 2]
+
+
 def test_an_unknown_executor_is_refused():
     with pytest.raises(ValueError, match="executor must be one of"):
         list(run_jobs(trial_job, [(TINY, 0, "exact", None)], "threads"))

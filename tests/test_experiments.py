@@ -42,6 +42,13 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     out = str(tmp_path / "out")
     lines = []
     home = str(tmp_path / "translator")  # where follow would look
+    stopped = reproduce(config, out, executor="inline", log=lines.append,
+                        translator_home=home, time_limit=0)  # no job fits: none starts
+    assert lines[-1].startswith("time limit: 39 jobs not started (about 0 min of one core")
+    assert "**Not finished**: stopped at its time limit" in Path(stopped).read_text()
+    assert json.loads(Path(out, "metadata.json").read_text())["jobs_left"] == 39
+    assert not load_trials(os.path.join(out, "serial", "best-pretrained-logic-d1"))
+    lines.clear()
     report = reproduce(config, out, executor="inline", log=lines.append, translator_home=home)
     meta = json.loads(Path(out, "metadata.json").read_text())
     took = time.mktime(time.strptime(meta["finished"], "%Y-%m-%d %H:%M:%S")) - \
@@ -77,6 +84,12 @@ def test_time_left_weighs_the_jobs_by_their_estimated_cost(monkeypatch):
     lines.clear()
     Progress([1.0, 10_000.0], lines.append)(0, "best trial 0")
     assert lines == ["[1/2] best trial 0; about 2.8 h left"]
+
+
+def test_a_job_starts_under_a_time_limit_only_if_its_cost_with_margin_fits():
+    assert experiments.fits(0.0, 100.0, None) and experiments.fits(0.0, 100.0, 125.0)
+    assert not experiments.fits(0.5, 100.0, 125.0)  # 0.5 + 1.25 x 100 > 125
+    assert not experiments.fits(0.0, 100.0, 110.0)  # the cost alone fits, not its margin
 
 
 def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
