@@ -171,7 +171,7 @@ def difficulty_job(translator: TranslatorConfig, tune: FinetuneConfig, task: str
         if step < tune.max_steps:
             train_step(tr, optimizer, mission, task, values, tune, rng, gen, rooms)
     return {"task": task, "trial": trial, "first_right": first_right, "protocol": protocol,
-            "max_steps": tune.max_steps, "check_every": check_every}
+            "max_steps": tune.max_steps, "check_every": check_every, "seed": seed}
 
 
 def difficulty_jobs(config: ReproduceConfig) -> list[tuple[str, tuple]]:
@@ -351,7 +351,17 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
     if not config.difficulty_trials:
         return []
     path = os.path.join(out, "difficulty.jsonl")
-    done = {(r["design"], r["task"], r["trial"]) for r in storage.read_jsonl(path)}
+    wanted = {(design, args[2], args[3]): (args[1].max_steps, args[4], args[5])
+              for design, args in difficulty_jobs(config)}
+    done = set()
+    for r in storage.read_jsonl(path):  # refuse to mix runs of other settings (as serial's)
+        key = (r["design"], r["task"], r["trial"])
+        if key in wanted and (r["max_steps"], r["check_every"], r.get("seed", config.seed)) \
+                != wanted[key]:
+            raise ValueError(f"{path} holds translation-difficulty runs of other settings "
+                             f"(at most {r['max_steps']} steps, checked every "
+                             f"{r['check_every']}); choose another --out")
+        done.add(key)
     jobs = []
     for design, args in difficulty_jobs(config):
         if (design, args[2], args[3]) in done:

@@ -6,6 +6,8 @@ import os
 import time
 from pathlib import Path
 
+import pytest
+
 from goalgebra import experiments
 from goalgebra.experiments import PRESETS, Progress, ReproduceConfig, grid, reproduce
 from goalgebra.serial import load_trials
@@ -67,6 +69,20 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     again = []
     reproduce(config, out, executor="inline", log=again.append, translator_home=home)
     assert "0 jobs to run: 0 serial, 0 baseline, 0 difficulty" in again
+
+
+def test_difficulty_runs_of_other_settings_are_refused_not_mixed(tmp_path):
+    """A Fig. 4 record checked every step is not one of a run that checks every 100 (its
+    protocol step differs), so a folder holding it is refused; a record that fits is kept."""
+    config = dataclasses.replace(PRESETS["paper"], difficulty_trials=1)
+    path = tmp_path / "difficulty.jsonl"
+    row = {"design": "paper", "task": "pickup_red and pickup_box", "trial": 0, "first_right": 9,
+           "protocol": 100, "max_steps": 300, "check_every": 100}
+    path.write_text(json.dumps(row) + "\n")
+    assert len(experiments._difficulty_jobs(config, str(tmp_path))) == 2 * 18 - 1
+    path.write_text(json.dumps({**row, "check_every": 1, "protocol": 9}) + "\n")
+    with pytest.raises(ValueError, match="holds translation-difficulty runs of other settings"):
+        experiments._difficulty_jobs(config, str(tmp_path))
 
 
 def test_time_left_weighs_the_jobs_by_their_estimated_cost(monkeypatch):
