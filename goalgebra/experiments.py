@@ -211,12 +211,13 @@ def metadata(config: ReproduceConfig) -> dict:
 
 # Rough seconds a job takes on one core of the 2-core CPU, from the runs in RESULTS: a baseline
 # training step ~17 ms; a step of the paper's control ~0.25 s with env feedback (50 rollouts
-# per distinct expression sampled) and ~0.1 s with logic feedback; a task of the best design
+# per distinct expression sampled) and ~0.17 s with logic feedback (0.1 under-ran a time
+# limit: logic trials of 766 and 873 s against 540 estimated); a task of the best design
 # ~0.1 s and ~0.05 s. They order the jobs (the longest first) and weigh the time-left
 # estimate, whose jobs differ in length by 10,000 times (a baseline trial ~1.6 hours, a
 # best-design trial ~1 s).
 BASELINE_STEP_S = 0.017
-CONTROL_STEP_S = {"env": 0.25, "logic": 0.1}
+CONTROL_STEP_S = {"env": 0.25, "logic": 0.17}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
 # Under a time limit a job starts only while 1.25x its estimated cost fits in the time left:
 # the measured trials ran up to 1.2x their estimate (a control trial: 1,598 s against 1,350).

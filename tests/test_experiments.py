@@ -116,3 +116,5 @@ def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
     baseline = paper.baseline_tasks * paper.baseline_max_steps * experiments.BASELINE_STEP_S
     control = paper.control_tasks * paper.control_max_steps * experiments.CONTROL_STEP_S["env"]
     assert 6056 / 2 < baseline < 5528 * 2 and 1598 / 2 < control < 1080 * 2
+    logic = paper.control_tasks * paper.control_max_steps * experiments.CONTROL_STEP_S["logic"]
+    assert 873 / 2 < logic < 766 * 2  # with logic feedback: 766 and 873 s (2026-12-17)
