@@ -146,7 +146,10 @@ def plot_fig4(difficulty: list[dict], out: str) -> list[str]:
     for ax, design in zip(axes[0], designs, strict=True):
         for i, task in enumerate(order):
             runs = [r for r in difficulty if r["design"] == design and r["task"] == task]
-            cap = runs[0]["max_steps"] if runs else 0
+            if not runs:  # a run in pieces: this task has no trial yet
+                rows.append(f"{design},{task},,,,0,0")
+                continue
+            cap = runs[0]["max_steps"]
             first = np.array([cap if r["first_right"] is None else r["first_right"]
                               for r in runs], dtype=float)
             protocol = np.array([cap if r["protocol"] is None else r["protocol"] for r in runs],

@@ -52,3 +52,23 @@ def test_plot_redraws_a_reproduce_folders_figures_from_its_files(tmp_path):
     fig4 = (run / "figures" / "fig4.csv").read_text().splitlines()
     assert len(fig4) == 1 + 2 * 18  # a row per design and task
     assert fig4 == (kept / "figures" / "fig4.csv").read_text().splitlines()  # as reproduce drew
+
+
+def test_fig4_of_a_run_in_pieces_leaves_the_tasks_without_trials_blank(tmp_path):
+    """One task's trials so far (the paper preset runs in pieces): no mean of nothing, no
+    numpy warning; the other 17 rows say 0 trials."""
+    import warnings
+
+    from goalgebra.plots import plot_fig4
+
+    done = [{"design": "paper", "task": "pickup_red and pickup_box", "trial": t,
+             "first_right": first, "protocol": protocol, "max_steps": 300}
+            for t, (first, protocol) in enumerate([(12, 100), (None, None)])]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plot_fig4(done, str(tmp_path))
+    rows = [r.split(",") for r in (tmp_path / "fig4.csv").read_text().splitlines()[1:]]
+    assert len(rows) == 18
+    (kept,) = [r for r in rows if r[1] == "pickup_red and pickup_box"]
+    assert kept[2:] == ["156.000", "144.000", "200.000", "1", "2"]  # (12+300)/2, std 144
+    assert sum(r[2:] == ["", "", "", "0", "0"] for r in rows) == 17
