@@ -169,6 +169,8 @@ def difficulty_by_type(difficulty: list[dict], seed: int = 0
             steps = np.array([r["max_steps"] if r["first_right"] is None else r["first_right"]
                               for r in difficulty if r["design"] == design
                               and kind_of(r["task"])[1] == type_], dtype=float)
+            if not len(steps):  # a run in pieces: no task of this type has run yet
+                continue
             low = high = mean = float(steps.mean())
             if len(steps) > 1 and np.ptp(steps) > 0:
                 ci = bootstrap((steps,), np.mean, n_resamples=2000, method="percentile",
@@ -180,6 +182,10 @@ def difficulty_by_type(difficulty: list[dict], seed: int = 0
 
 def difficulty_verdict(types: dict[str, tuple[float, float, float]]) -> str:
     """Which type is hardest, said only where its interval lies above every other's."""
+    from goalgebra.algebra import TYPES
+
+    if len(types) < len(TYPES):
+        return "no verdict yet: not every type has a run"
     hardest = max(types, key=lambda t: types[t][0])
     if all(types[hardest][1] > high for t, (_, _, high) in types.items() if t != hardest):
         return (f"{hardest} tasks are the hardest"

@@ -36,3 +36,14 @@ def test_difficulty_names_the_hardest_type_only_where_the_intervals_part():
     assert difficulty_verdict(keys["paper"]).startswith("key tasks are the hardest, where")
     close = difficulty_by_type(runs({"ball": [4, 12], "box": [5, 13], "key": [3, 11]}))
     assert difficulty_verdict(close["paper"]).startswith("no type is clearly the hardest")
+
+
+def test_difficulty_of_a_run_in_pieces_leaves_out_the_types_without_runs():
+    import warnings
+
+    partial = runs({"ball": [4, 6], "box": [], "key": [40, 50]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no mean of nothing
+        types = difficulty_by_type(partial)["paper"]
+    assert sorted(types) == ["ball", "key"]
+    assert difficulty_verdict(types) == "no verdict yet: not every type has a run"
