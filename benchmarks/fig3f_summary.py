@@ -5,18 +5,18 @@ paper's encoder-decoder compares with the baseline position by position.
 
     .venv/bin/python benchmarks/fig3f_summary.py benchmarks/results/reproduce-paper
 
-Reads each model's ``results.csv`` (the tidy rows ``serial`` and ``baseline`` write), so it
-needs nothing but the records; ``goalgebra plot`` draws the same means as the figure.
+Reads each model's finished trials (``trials.jsonl``, as ``serial`` and ``baseline`` write
+them), so it needs nothing but the records; ``goalgebra plot`` draws the same means as the figure.
 """
 
 from __future__ import annotations
 
-import csv
 import sys
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+from goalgebra.serial import load_trials
 
 MODELS = {  # row name -> folder under the reproduce output
     "baseline (no algebra)": "baseline",
@@ -28,14 +28,11 @@ MODELS = {  # row name -> folder under the reproduce output
 SHOWN = (1, 2, 18)  # the positions the table shows
 
 
-def load(folder: Path) -> dict[str, dict[int, np.ndarray]]:
-    """Column -> position -> the trials' values, from ``folder/results.csv``."""
-    by_column: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
-    with open(folder / "results.csv", newline="") as f:
-        for row in csv.DictReader(f):
-            for column in ("steps", "solved", "updates", "env_steps"):
-                by_column[column][int(row["position"])].append(float(row[column]))
-    return {c: {p: np.array(v) for p, v in ps.items()} for c, ps in by_column.items()}
+def load(folder: Path) -> dict[str, np.ndarray]:
+    """Field -> [trial, task position] array, from the folder's finished trials."""
+    records = load_trials(str(folder))
+    return {field: np.array([r[field] for r in records], dtype=float)
+            for field in ("steps", "solved", "updates", "env_steps")}
 
 
 def number(x: float) -> str:
@@ -44,31 +41,28 @@ def number(x: float) -> str:
 
 def main(out: str) -> None:
     runs = {name: load(Path(out) / folder) for name, folder in MODELS.items()
-            if (Path(out) / folder / "results.csv").exists()}
+            if (Path(out) / folder / "trials.jsonl").exists()}
     if "baseline (no algebra)" not in runs:
-        sys.exit(f"{out}/baseline/results.csv is missing: Fig. 3f needs the baseline")
+        sys.exit(f"{out}/baseline holds no trials: Fig. 3f needs the baseline")
     print("| model | " + " | ".join(f"task {p}: updates / env steps" for p in SHOWN)
           + " | tasks at the cap | env steps a training step |")
     print("|---|" + "---:|" * (len(SHOWN) + 2))
     for name, run in runs.items():
-        trials = len(run["steps"][1])
-        cells = [f"{number(run['updates'][p].mean())} / {number(run['env_steps'][p].mean())}"
-                 if p in run["steps"] else "–" for p in SHOWN]
-        solved = np.concatenate(list(run["solved"].values()))
-        steps = sum(v.sum() for v in run["steps"].values())
-        env = sum(v.sum() for v in run["env_steps"].values())
-        print(f"| {name}, {trials} trials | " + " | ".join(cells)
-              + f" | {int((solved == 0).sum())}/{solved.size} | {env / max(steps, 1):,.0f} |")
+        updates, env = run["updates"].mean(0), run["env_steps"].mean(0)
+        cells = [f"{number(updates[p - 1])} / {number(env[p - 1])}" for p in SHOWN]
+        solved = run["solved"]
+        print(f"| {name}, {len(solved)} trials | " + " | ".join(cells)
+              + f" | {int((solved == 0).sum())}/{solved.size} | "
+              f"{run['env_steps'].sum() / max(run['steps'].sum(), 1):,.0f} |")
     base = runs["baseline (no algebra)"]
     for name, run in runs.items():
         if not name.startswith("encoder-decoder"):
             continue
-        positions = sorted(set(run["updates"]) & set(base["updates"]))
-        fewer = [base["updates"][p].mean() / run["updates"][p].mean() for p in positions
-                 if run["updates"][p].mean() > 0]
-        env = [run["env_steps"][p].mean() / base["env_steps"][p].mean() for p in positions]
-        print(f"\n{name}: {min(fewer):.0f}–{max(fewer):.0f}× fewer updates than the baseline "
-              f"(positions where it made any); {min(env):.2f}–{max(env):.2f}× its env steps "
+        updates = run["updates"].mean(0)
+        fewer = base["updates"].mean(0)[updates > 0] / updates[updates > 0]
+        env = run["env_steps"].mean(0) / base["env_steps"].mean(0)
+        print(f"\n{name}: {fewer.min():.0f}–{fewer.max():.0f}× fewer updates than the baseline "
+              f"(positions where it made any); {env.min():.2f}–{env.max():.2f}× its env steps "
               f"at the same position")
 
 
