@@ -103,9 +103,9 @@ def test_time_left_weighs_the_jobs_by_their_estimated_cost(monkeypatch):
 
 
 def test_a_job_starts_under_a_time_limit_only_if_its_cost_with_margin_fits():
-    assert experiments.fits(0.0, 100.0, None) and experiments.fits(0.0, 100.0, 125.0)
-    assert not experiments.fits(0.5, 100.0, 125.0)  # 0.5 + 1.25 x 100 > 125
-    assert not experiments.fits(0.0, 100.0, 110.0)  # the cost alone fits, not its margin
+    assert experiments.fits(0.0, 100.0, None) and experiments.fits(0.0, 100.0, 160.0)
+    assert not experiments.fits(0.5, 100.0, 160.0)  # 0.5 + 1.6 x 100 > 160
+    assert not experiments.fits(0.0, 100.0, 150.0)  # the cost alone fits, not its margin
 
 
 def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
@@ -118,3 +118,11 @@ def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
     assert 6056 / 2 < baseline < 5528 * 2 and 1598 / 2 < control < 1080 * 2
     logic = paper.control_tasks * paper.control_max_steps * experiments.CONTROL_STEP_S["logic"]
     assert 873 / 2 < logic < 766 * 2  # with logic feedback: 766 and 873 s (2026-12-17)
+
+
+def test_the_cost_margin_covers_the_slowest_measured_control_trial():
+    """The slowest control trial on this CPU (env feedback, random init, 2026-12-17: 2,157 s)
+    must fit in its estimate with margin, or a piece under --time-limit overruns."""
+    paper = PRESETS["paper"]
+    control = paper.control_tasks * paper.control_max_steps * experiments.CONTROL_STEP_S["env"]
+    assert experiments.COST_MARGIN * control >= 2157
