@@ -219,10 +219,10 @@ def metadata(config: ReproduceConfig) -> dict:
 BASELINE_STEP_S = 0.017
 CONTROL_STEP_S = {"env": 0.25, "logic": 0.17}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
-# Under a time limit a job starts only while 1.6x its estimated cost fits in the time left:
-# the control's env trials ran up to 1.6x their estimate (random init: 2,157 s against 1,350;
+# Under a time limit a job starts only while 1.75x its estimated cost fits in the time left:
+# the control's env trials ran up to 1.68x their estimate (random init: 2,264 s against 1,350;
 # the same setting's trials vary by 1.7x in wall time), so 1.25 let a piece overrun.
-COST_MARGIN = 1.6
+COST_MARGIN = 1.75
 
 
 def fits(elapsed: float, cost: float, time_limit: float | None) -> bool:

@@ -103,9 +103,9 @@ def test_time_left_weighs_the_jobs_by_their_estimated_cost(monkeypatch):
 
 
 def test_a_job_starts_under_a_time_limit_only_if_its_cost_with_margin_fits():
-    assert experiments.fits(0.0, 100.0, None) and experiments.fits(0.0, 100.0, 160.0)
-    assert not experiments.fits(0.5, 100.0, 160.0)  # 0.5 + 1.6 x 100 > 160
-    assert not experiments.fits(0.0, 100.0, 150.0)  # the cost alone fits, not its margin
+    assert experiments.fits(0.0, 100.0, None) and experiments.fits(0.0, 100.0, 175.0)
+    assert not experiments.fits(0.5, 100.0, 175.0)  # 0.5 + 1.75 x 100 > 175
+    assert not experiments.fits(0.0, 100.0, 160.0)  # the cost alone fits, not its margin
 
 
 def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
@@ -121,8 +121,8 @@ def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
 
 
 def test_the_cost_margin_covers_the_slowest_measured_control_trial():
-    """The slowest control trial on this CPU (env feedback, random init, 2026-12-17: 2,157 s)
+    """The slowest control trial on this CPU (env feedback, random init, 2026-12-17: 2,264 s)
     must fit in its estimate with margin, or a piece under --time-limit overruns."""
     paper = PRESETS["paper"]
     control = paper.control_tasks * paper.control_max_steps * experiments.CONTROL_STEP_S["env"]
-    assert experiments.COST_MARGIN * control >= 2157
+    assert experiments.COST_MARGIN * control >= 2264
