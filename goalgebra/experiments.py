@@ -231,6 +231,12 @@ def fits(elapsed: float, cost: float, time_limit: float | None) -> bool:
     return time_limit is None or elapsed + COST_MARGIN * cost <= time_limit
 
 
+def control_trial_cost(tasks: int, max_steps: int, feedback: str) -> float:
+    """Estimated seconds of one trial of the paper's control at its step cap on every task:
+    the worst case, which is also the common one (most tasks end at the cap)."""
+    return tasks * max_steps * CONTROL_STEP_S[feedback]
+
+
 class Progress:
     """One line per finished job, with what is left and the time it needs: the time so far
     per second of the finished jobs' estimated cost (high while long jobs are still running,
@@ -334,8 +340,8 @@ def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack
         done = {r["trial"] for r in load_trials(folder)}
         save_first = s.name.startswith(("best-pretrained-logic", "extended"))  # for follow
         tune = s.config.finetune
-        cost = s.config.tasks * (tune.max_steps * CONTROL_STEP_S[tune.feedback]
-                                 if s.name.startswith("control") else BEST_TASK_S[tune.feedback])
+        cost = (control_trial_cost(s.config.tasks, tune.max_steps, tune.feedback)
+                if s.name.startswith("control") else s.config.tasks * BEST_TASK_S[tune.feedback])
         for i in range(s.config.trials):
             if i in done:
                 continue

@@ -114,9 +114,9 @@ def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
     1,080-1,598 s a trial. Long jobs first and the time left both rest on these."""
     paper = PRESETS["paper"]
     baseline = paper.baseline_tasks * paper.baseline_max_steps * experiments.BASELINE_STEP_S
-    control = paper.control_tasks * paper.control_max_steps * experiments.CONTROL_STEP_S["env"]
+    control = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps, "env")
     assert 6056 / 2 < baseline < 5528 * 2 and 1598 / 2 < control < 1080 * 2
-    logic = paper.control_tasks * paper.control_max_steps * experiments.CONTROL_STEP_S["logic"]
+    logic = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps, "logic")
     assert 873 / 2 < logic < 766 * 2  # with logic feedback: 766 and 873 s (2026-12-17)
 
 
@@ -124,5 +124,5 @@ def test_the_cost_margin_covers_the_slowest_measured_control_trial():
     """The slowest control trial on this CPU (env feedback, random init, 2026-12-17: 2,264 s)
     must fit in its estimate with margin, or a piece under --time-limit overruns."""
     paper = PRESETS["paper"]
-    control = paper.control_tasks * paper.control_max_steps * experiments.CONTROL_STEP_S["env"]
+    control = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps, "env")
     assert experiments.COST_MARGIN * control >= 2264
