@@ -65,17 +65,26 @@ def reduction_interval(first: np.ndarray, later: np.ndarray, seed: int = 0
                        ) -> tuple[float, float]:
     """95% confidence interval of ``reduction`` over trials: a percentile bootstrap with the
     trials resampled in pairs (scipy). Where every resample gives the same value (identical
-    trials) the interval is that value."""
+    trials) the interval is that value. A resample whose trials all solved task 1 at
+    iteration 0 has no reduction (0 steps to divide by); with few trials such resamples
+    occur, and the interval is taken over the others rather than lost."""
+    import warnings
+
     from scipy.stats import bootstrap
 
     point = reduction(first, later)
     if len(first) < 2 or np.isnan(point) or (np.ptp(first) == 0 and np.ptp(later) == 0):
         return point, point
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
+        # scipy warns (naming BCa whatever the method) when undefined resamples make its
+        # interval NaN; they are dropped below instead
+        warnings.filterwarnings("ignore", "The BCa confidence interval cannot be calculated")
         result = bootstrap((first, later), reduction, paired=True, vectorized=False,
                            n_resamples=2000, confidence_level=0.95, method="percentile",
                            rng=np.random.default_rng(seed))
     low, high = result.confidence_interval
+    if np.isnan(low) or np.isnan(high):
+        low, high = np.nanpercentile(result.bootstrap_distribution, [2.5, 97.5])
     return float(low), float(high)
 
 

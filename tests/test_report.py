@@ -16,6 +16,21 @@ def test_reduction_and_its_interval_by_hand():
     assert low <= reduction(np.array([10.0, 30.0, 20.0]), np.array([0.0, 10.0, 5.0])) <= high
 
 
+def test_the_interval_survives_resamples_with_a_free_first_task():
+    """One trial of four solved task 1 at iteration 0: about 1 resample in 250 holds only it
+    and has no reduction. The interval is over the others, quietly. By hand: every other
+    resample's later/first ratio lies in [1, 3] (the pairs are 100->300 and 100->100, the
+    free trial adds 0 to both), so its reduction lies in [-2, 0]."""
+    import warnings
+
+    first, later = np.array([0.0, 100.0, 100.0, 100.0]), np.array([0.0, 300.0, 100.0, 300.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        low, high = reduction_interval(first, later)
+    assert -2.0 <= low <= reduction(first, later) <= high <= 0.0
+    assert low < high
+
+
 def runs(steps_of_type: dict[str, list[int]]) -> list[dict]:
     """Difficulty records: each task of a type learned alone once per listed step count."""
     out = []
