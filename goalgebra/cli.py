@@ -420,12 +420,13 @@ def cmd_baseline(args) -> None:
 
 
 def cmd_plot(args) -> None:
-    from goalgebra.plots import is_reproduce_folder, plot_serial, write_figures
+    from goalgebra.experiments import write_outputs
+    from goalgebra.plots import is_reproduce_folder, plot_serial
 
     if len(args.runs) == 1 and is_reproduce_folder(args.runs[0]):
-        made = write_figures(args.runs[0])
-        print(f"{', '.join(made)} in {os.path.join(args.runs[0], 'figures')} (PNG, PDF and "
-              "the numbers behind each as CSV)")
+        report = write_outputs(args.runs[0])
+        print(f"figures in {os.path.join(args.runs[0], 'figures')} (PNG, PDF and the numbers "
+              f"behind each as CSV), the table and {report} redrawn from the run's files")
         return
     plot_serial(args.runs, args.out)
     print(f"figure in {args.out}, its numbers in {os.path.splitext(args.out)[0]}.csv")
@@ -579,7 +580,8 @@ def _translate_options(p: argparse.ArgumentParser) -> None:
 
 def _plot_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", metavar="RUN_DIR",
-                   help="serial run folders, or one reproduce folder (its figures redrawn)")
+                   help="serial run folders, or one reproduce folder (its figures, table and "
+                        "REPORT.md redrawn)")
     p.add_argument("--out", default="serial.png", metavar="FILE",
                    help="the figure, PNG or PDF (default: serial.png)")
     p.set_defaults(command_fn=cmd_plot)
@@ -596,7 +598,7 @@ COMMANDS = {
     "baseline": ("the non-compositional baseline (a mission-conditioned DQN) learning the 18 "
                  "tasks in series", _baseline_options),
     "plot": ("figures of serial runs (zero-shot, steps per task), or a reproduce folder's "
-             "figures redrawn from its files", _plot_options),
+             "figures, table and REPORT.md redrawn from its files", _plot_options),
     "train-values": ("learn the 11 value functions with deep Q-learning", _train_values_options),
     "evaluate": ("success of composed policies over a set of tasks", _evaluate_options),
     "table": ("the paper's tables from runs", _table_options),

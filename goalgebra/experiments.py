@@ -31,7 +31,7 @@ from goalgebra import storage
 from goalgebra.algebra import CONJUNCTIONS, mission_of
 from goalgebra.executor import run_jobs
 from goalgebra.finetune import FinetuneConfig, make_optimizer, solved, train_step
-from goalgebra.options import setting, validate
+from goalgebra.options import from_dict, setting, validate
 from goalgebra.serial import PRESETS as SERIAL
 from goalgebra.serial import SerialConfig, add_trial, check_config, load_trials, trial_job
 from goalgebra.translator import TranslatorConfig, build_translator
@@ -298,14 +298,24 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
                 f"{spoken(sum(j.cost for j in left_out))} of one core's work); the same "
                 "command goes on with them")
         _leave_translator(out, translator_home)
-        from goalgebra.plots import write_figures
-        from goalgebra.report import write_report
-
         now = time.strftime("%Y-%m-%d %H:%M:%S")
         storage.write_json(os.path.join(out, "metadata.json"),
                            {**meta, **({"stopped": now, "jobs_left": len(left_out)} if left_out
                                        else {"finished": now})})
-        return write_report(out, settings, write_figures(out), config)
+        return write_outputs(out)
+
+
+def write_outputs(out: str) -> str:
+    """The figures, the headline table and REPORT.md of a reproduce folder, drawn from its
+    files alone (``reproduce`` at its end; ``goalgebra plot`` after a change to how they are
+    drawn, leaving the run's metadata as it was). Returns the report's path."""
+    from goalgebra.plots import write_figures
+    from goalgebra.report import write_report
+
+    path = os.path.join(out, "metadata.json")
+    config = from_dict(ReproduceConfig, storage.read_json(path).get("preset"),
+                       f"{path}'s preset")
+    return write_report(out, grid(config), write_figures(out), config)
 
 
 @dataclass

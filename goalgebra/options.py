@@ -104,6 +104,8 @@ def from_dict(cls, data: Any, what: str):
     values = {}
     for key, value in data.items():
         kind = hints[key]
+        if (typing.get_origin(kind) or kind) is tuple and isinstance(value, list):
+            value = tuple(value)  # JSON has no tuples: a saved tuple reads back as a list
         classes = [a for a in typing.get_args(kind) if dataclasses.is_dataclass(a)] \
             if _is_union(kind) else [kind] if dataclasses.is_dataclass(kind) else []
         if len(classes) > 1 and isinstance(value, dict):  # a union of configs: the one whose

@@ -35,16 +35,22 @@ def test_plot_of_a_folder_whose_only_trial_is_torn_says_so(tmp_path):
     assert error.endswith("holds no finished trial")
 
 
-def test_plot_redraws_a_reproduce_folders_figures_from_its_files(tmp_path):
-    """The quick run kept in benchmarks/results, its figures deleted: plot draws them again."""
+def test_plot_redraws_a_reproduce_folders_figures_and_report_from_its_files(tmp_path):
+    """The quick run kept in benchmarks/results, its figures, table and report deleted: plot
+    draws them again as reproduce did, and leaves the run's metadata as it was."""
     import shutil
     from pathlib import Path
 
     kept = Path(__file__).parent.parent / "benchmarks" / "results" / "reproduce-quick"
     run = tmp_path / "reproduce"
-    shutil.copytree(kept, run, ignore=shutil.ignore_patterns("figures"))
+    shutil.copytree(kept, run, ignore=shutil.ignore_patterns("figures", "REPORT.md",
+                                                             "table.csv"))
     result = cli("plot", str(run))
     assert result.returncode == 0, result.stderr
+    assert (run / "REPORT.md").read_text() == (kept / "REPORT.md").read_text()
+    table = (run / "table.csv").read_text().replace(str(run), "runs/reproduce")  # its folders
+    assert table == (kept / "table.csv").read_text()
+    assert (run / "metadata.json").read_bytes() == (kept / "metadata.json").read_bytes()
     for name in ("fig3", "fig3f", "fig4"):
         for ext in ("png", "pdf", "csv"):
             assert (run / "figures" / f"{name}.{ext}").stat().st_size > 0
@@ -52,6 +58,12 @@ def test_plot_redraws_a_reproduce_folders_figures_from_its_files(tmp_path):
     fig4 = (run / "figures" / "fig4.csv").read_text().splitlines()
     assert len(fig4) == 1 + 2 * 18  # a row per design and task
     assert fig4 == (kept / "figures" / "fig4.csv").read_text().splitlines()  # as reproduce drew
+
+
+def test_plot_of_a_reproduce_folder_without_its_preset_says_so(tmp_path):
+    (tmp_path / "serial").mkdir()
+    (tmp_path / "metadata.json").write_text('{"goalgebra": "0.1.0"}')  # no preset saved
+    one_line_error(cli("plot", str(tmp_path)), "metadata.json's preset is not a settings object")
 
 
 def test_fig4_of_a_run_in_pieces_leaves_the_tasks_without_trials_blank(tmp_path):
