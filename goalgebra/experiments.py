@@ -210,18 +210,20 @@ def metadata(config: ReproduceConfig) -> dict:
 
 
 # Rough seconds a job takes on one core of the 2-core CPU, from the runs in RESULTS: a baseline
-# training step ~17 ms; a step of the paper's control ~0.25 s with env feedback (50 rollouts
-# per distinct expression sampled) and ~0.17 s with logic feedback (0.1 under-ran a time
-# limit: logic trials of 766 and 873 s against 540 estimated); a task of the best design
-# ~0.1 s and ~0.05 s. They order the jobs (the longest first) and weigh the time-left
-# estimate, whose jobs differ in length by 10,000 times (a baseline trial ~1.6 hours, a
-# best-design trial ~1 s).
+# training step ~17 ms; a step of the paper's control with env feedback (50 rollouts per
+# distinct expression sampled) ~0.3 s pretrained and ~0.45 s at random init (0.33-0.61 with
+# 1 distractor, 0.73 with 4), whose expressions are wrong for longer and so roll out ~2x the
+# env steps (~1,200 a step against ~500); with logic feedback ~0.17 s (no rollouts; 0.1
+# under-ran a time limit); a task of the best design ~0.1 s and ~0.05 s. They order the jobs
+# (the longest first) and weigh the time-left estimate, whose jobs differ in length by 10,000
+# times (a baseline trial ~1.6 hours, a best-design trial ~1 s).
 BASELINE_STEP_S = 0.017
-CONTROL_STEP_S = {"env": 0.25, "logic": 0.17}
+CONTROL_STEP_S = {("env", "pretrained"): 0.3, ("env", "random"): 0.45,
+                  ("logic", "pretrained"): 0.17, ("logic", "random"): 0.17}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
 # Under a time limit a job starts only while 1.75x its estimated cost fits in the time left:
-# the control's env trials ran up to 1.68x their estimate (random init: 2,264 s against 1,350;
-# the same setting's trials vary by 1.7x in wall time), so 1.25 let a piece overrun.
+# the same setting's control trials vary by up to 1.8x in wall time (0.21-0.44 s a step,
+# pretrained, env, 1 distractor), so 1.25 let a piece overrun.
 COST_MARGIN = 1.75
 
 
@@ -231,10 +233,10 @@ def fits(elapsed: float, cost: float, time_limit: float | None) -> bool:
     return time_limit is None or elapsed + COST_MARGIN * cost <= time_limit
 
 
-def control_trial_cost(tasks: int, max_steps: int, feedback: str) -> float:
+def control_trial_cost(tasks: int, max_steps: int, feedback: str, init: str) -> float:
     """Estimated seconds of one trial of the paper's control at its step cap on every task:
     the worst case, which is also the common one (most tasks end at the cap)."""
-    return tasks * max_steps * CONTROL_STEP_S[feedback]
+    return tasks * max_steps * CONTROL_STEP_S[feedback, init]
 
 
 class Progress:
@@ -350,7 +352,8 @@ def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack
         done = {r["trial"] for r in load_trials(folder)}
         save_first = s.name.startswith(("best-pretrained-logic", "extended"))  # for follow
         tune = s.config.finetune
-        cost = (control_trial_cost(s.config.tasks, tune.max_steps, tune.feedback)
+        cost = (control_trial_cost(s.config.tasks, tune.max_steps, tune.feedback,
+                                   s.config.translator.init)
                 if s.name.startswith("control") else s.config.tasks * BEST_TASK_S[tune.feedback])
         for i in range(s.config.trials):
             if i in done:
@@ -392,8 +395,9 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
         # the control stops at its first check that finds it right, most often the first
         tune, check_every = args[1], args[4]
         steps = min(tune.max_steps, check_every)
-        jobs.append(Job("difficulty", args, steps * CONTROL_STEP_S["logic"] if design == "paper"
-                        else BEST_TASK_S["logic"], filed))
+        cost = steps * CONTROL_STEP_S["logic", args[0].init] if design == "paper" \
+            else BEST_TASK_S["logic"]
+        jobs.append(Job("difficulty", args, cost, filed))
     return jobs
 
 

@@ -110,19 +110,27 @@ def test_a_job_starts_under_a_time_limit_only_if_its_cost_with_margin_fits():
 
 def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
     """Calibration against RESULTS' runs on this CPU (one trial a core): a baseline trial of
-    18 tasks took 5,528 and 6,056 s; the paper's control with env feedback on all 18 tasks
-    1,080-1,598 s a trial. Long jobs first and the time left both rest on these."""
+    18 tasks took 5,528 and 6,056 s; the paper's control on all 18 tasks, 1 distractor, with
+    env feedback 1,022-1,772 s a trial pretrained and 1,300-2,264 s at random init, with
+    logic feedback 766-1,208 s pretrained. Long jobs first and the time left rest on these."""
     paper = PRESETS["paper"]
     baseline = paper.baseline_tasks * paper.baseline_max_steps * experiments.BASELINE_STEP_S
-    control = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps, "env")
-    assert 6056 / 2 < baseline < 5528 * 2 and 1598 / 2 < control < 1080 * 2
-    logic = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps, "logic")
-    assert 873 / 2 < logic < 766 * 2  # with logic feedback: 766 and 873 s (2026-12-17)
+    assert 6056 / 2 < baseline < 5528 * 2
+
+    def control(feedback, init):
+        return experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps,
+                                              feedback, init)
+    assert 1772 / 2 < control("env", "pretrained") < 1022 * 2
+    assert 2264 / 2 < control("env", "random") < 1300 * 2
+    assert 1208 / 2 < control("logic", "pretrained") < 766 * 2
 
 
-def test_the_cost_margin_covers_the_slowest_measured_control_trial():
-    """The slowest control trial on this CPU (env feedback, random init, 2026-12-17: 2,264 s)
-    must fit in its estimate with margin, or a piece under --time-limit overruns."""
+def test_the_cost_margin_covers_the_slowest_measured_control_trials():
+    """The slowest control trial of each measured kind on this CPU (2026-12-17; env feedback
+    with 4 distractors, pretrained 2,331 s, at random init 3,953 s) must fit in its
+    estimate with margin, or a piece under --time-limit overruns."""
     paper = PRESETS["paper"]
-    control = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps, "env")
-    assert experiments.COST_MARGIN * control >= 2264
+    for init, slowest in (("pretrained", 2331), ("random", 3953)):
+        cost = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps,
+                                              "env", init)
+        assert experiments.COST_MARGIN * cost >= slowest, init
