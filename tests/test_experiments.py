@@ -127,10 +127,10 @@ def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
 
 def test_the_cost_margin_covers_the_slowest_measured_control_trials():
     """The slowest control trial of each measured kind on this CPU (2026-12-17; env feedback
-    with 4 distractors, pretrained 2,331 s, at random init 3,953 s) must fit in its
+    with 4 distractors, pretrained 2,331 s, at random init 4,208 s) must fit in its
     estimate with margin, or a piece under --time-limit overruns."""
     paper = PRESETS["paper"]
-    for init, slowest in (("pretrained", 2331), ("random", 3953)):
+    for init, slowest in (("pretrained", 2331), ("random", 4208)):
         cost = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps,
                                               "env", init)
         assert experiments.COST_MARGIN * cost >= slowest, init
