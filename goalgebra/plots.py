@@ -136,6 +136,8 @@ def plot_fig4(difficulty: list[dict], out: str) -> list[str]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     from goalgebra.algebra import CONJUNCTIONS, TYPES, kind_of
 
@@ -163,7 +165,12 @@ def plot_fig4(difficulty: list[dict], out: str) -> list[str]:
         ax.set_xticks(range(len(order)), [" ".join(kind_of(t)) for t in order], rotation=70,
                       fontsize=7)
         ax.set(title=f"{DESIGN_LABELS.get(design, design)}: each task learned alone",
-               ylabel="first step translated right (bars); solved by the checks (o)")
+               ylabel="training steps")
+    # the long meaning of bars and circles goes in a legend: as a y label it was cut off
+    axes[0][0].legend(handles=[Patch(color="0.6", label="first step translated right (±1 std)"),
+                               Line2D([], [], marker="o", mfc="none", color="k", ls="none",
+                                      label="solved by the checks (mean)")],
+                      fontsize=7, loc="center left")
     fig.tight_layout()
     paths = _save(fig, out, "fig4", rows)
     plt.close(fig)
