@@ -212,7 +212,7 @@ def metadata(config: ReproduceConfig) -> dict:
 # Rough seconds a job takes on one core of the 2-core CPU, from the runs in RESULTS: a baseline
 # training step ~17 ms; a step of the paper's control with env feedback (50 rollouts per
 # distinct expression sampled) ~0.3 s pretrained and ~0.47 s at random init (0.33-0.61 with
-# 1 distractor, 0.73-0.78 with 4), whose expressions are wrong for longer and so roll out ~2x
+# 1 distractor, 0.39-0.78 with 4), whose expressions are wrong for longer and so roll out ~2x
 # the env steps (~1,200 a step against ~500); with logic feedback ~0.17 s (no rollouts; 0.1
 # under-ran a time limit); a task of the best design ~0.1 s and ~0.05 s. They order the jobs
 # (the longest first) and weigh the time-left estimate, whose jobs differ in length by 10,000
