@@ -214,11 +214,11 @@ def metadata(config: ReproduceConfig) -> dict:
 # distinct expression sampled) ~0.3 s pretrained and ~0.47 s at random init (0.33-0.61 with
 # 1 distractor, 0.39-0.78 with 4), whose expressions are wrong for longer and so roll out ~2x
 # the env steps (~1,200 a step against ~500); with logic feedback ~0.17 s (no rollouts; 0.1
-# under-ran a time limit; 0.16-0.26 measured at either init, on fewer steps than the cap's,
-# so a trial ran 719-1,208 s against its 918 s estimate); a task of the best design ~0.1 s
-# and ~0.05 s. They order the jobs (the longest first) and weigh the time-left estimate,
-# whose jobs differ in length by 10,000 times (a baseline trial ~1.6 hours, a best-design
-# trial ~1 s).
+# under-ran a time limit; 0.16-0.26 measured at either init, 1 or 4 distractors, on fewer
+# steps than the cap's, so a trial ran 386-1,208 s against its 918 s estimate); a task of
+# the best design ~0.1 s and ~0.05 s. They order the jobs (the longest first) and weigh the
+# time-left estimate, whose jobs differ in length by 10,000 times (a baseline trial ~1.6
+# hours, a best-design trial ~1 s).
 BASELINE_STEP_S = 0.017
 CONTROL_STEP_S = {("env", "pretrained"): 0.3, ("env", "random"): 0.47,
                   ("logic", "pretrained"): 0.17, ("logic", "random"): 0.17}
