@@ -119,6 +119,14 @@ def grid(config: ReproduceConfig) -> list[Setting]:
 # --- value functions ---------------------------------------------------------------------------
 
 
+def values_needed(settings: list[Setting], out: str) -> list[str]:
+    """The learned values ("d1", "d4") that some setting's unfinished trials read: a run
+    whose env-feedback trials are all done (one resumed on a fresh machine from its records)
+    need not train them again."""
+    return sorted({s.values for s in settings if s.values != "exact"
+                   and len(load_trials(os.path.join(out, "serial", s.name))) < s.config.trials})
+
+
 def ensure_values(out: str, distractors: int, config: ReproduceConfig,
                   log: Callable[[str], None]) -> str:
     """The folder of a finished train-values run for ``distractors``: reused if finished,
@@ -277,8 +285,8 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         meta = metadata(config)  # once: its "started" is this run's start
         storage.write_json(os.path.join(out, "metadata.json"), meta)
         settings = grid(config)
-        values = {f"d{d}": ensure_values(out, d, config, log) for d in config.distractors
-                  if config.values == "learned" and "env" in config.feedbacks}
+        values = {name: ensure_values(out, int(name[1:]), config, log)
+                  for name in values_needed(settings, out)}
         values["exact"] = "exact"
         jobs = _grid_jobs(settings, values, out, locks, log is print) \
             + _difficulty_jobs(config, out) + _baseline_jobs(config, out, locks, log is print)

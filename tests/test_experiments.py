@@ -71,6 +71,24 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     assert "0 jobs to run: 0 serial, 0 baseline, 0 difficulty" in again
 
 
+def test_learned_values_are_trained_only_for_settings_with_trials_left(tmp_path):
+    from goalgebra import storage
+
+    config = ReproduceConfig(trials=2, control_trials=0, feedbacks=("env", "logic"),
+                             inits=("pretrained",), distractors=(1, 4), difficulty_trials=0,
+                             baseline_trials=0, extended_trials=0)
+    settings, out = grid(config), str(tmp_path)
+    assert experiments.values_needed(settings, out) == ["d1", "d4"]
+    folder = os.path.join(out, "serial", "best-pretrained-env-d1")
+    os.makedirs(folder)
+    storage.append_jsonl(os.path.join(folder, "trials.jsonl"), {"trial": 0, "steps": [5]})
+    assert experiments.values_needed(settings, out) == ["d1", "d4"]  # trial 1 still reads d1
+    storage.append_jsonl(os.path.join(folder, "trials.jsonl"), {"trial": 1, "steps": [5]})
+    assert experiments.values_needed(settings, out) == ["d4"]
+    exact = dataclasses.replace(config, values="exact")
+    assert experiments.values_needed(grid(exact), str(tmp_path / "none")) == []
+
+
 def test_difficulty_runs_of_other_settings_are_refused_not_mixed(tmp_path):
     """A Fig. 4 record checked every step is not one of a run that checks every 100 (its
     protocol step differs), so a folder holding it is refused; a record that fits is kept."""
