@@ -123,8 +123,10 @@ def values_needed(settings: list[Setting], out: str) -> list[str]:
     """The learned values ("d1", "d4") that some setting's unfinished trials read: a run
     whose env-feedback trials are all done (one resumed on a fresh machine from its records)
     need not train them again."""
-    return sorted({s.values for s in settings if s.values != "exact"
-                   and len(load_trials(os.path.join(out, "serial", s.name))) < s.config.trials})
+    def left(s: Setting) -> bool:  # the same test as _grid_jobs': an index not yet done
+        done = {r["trial"] for r in load_trials(os.path.join(out, "serial", s.name))}
+        return not done.issuperset(range(s.config.trials))
+    return sorted({s.values for s in settings if s.values != "exact" and left(s)})
 
 
 def ensure_values(out: str, distractors: int, config: ReproduceConfig,
