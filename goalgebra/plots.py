@@ -48,10 +48,10 @@ def plot_serial(runs: list[str], out: str) -> None:
     steps_ax.set_yscale("symlog", linthresh=1)
     zero_ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
     from goalgebra import storage
 
+    storage.write_with(out, lambda tmp: fig.savefig(tmp, dpi=120))
+    plt.close(fig)
     storage.write_atomic(os.path.splitext(out)[0] + ".csv", "\n".join(rows) + "\n")
 
 
@@ -81,7 +81,7 @@ def _save(fig, out: str, stem: str, rows: list[str]) -> list[str]:
     paths = []
     for ext in ("png", "pdf"):
         path = os.path.join(out, f"{stem}.{ext}")
-        fig.savefig(path, dpi=120)
+        storage.write_with(path, lambda tmp: fig.savefig(tmp, dpi=120))
         paths.append(path)
     storage.write_atomic(os.path.join(out, f"{stem}.csv"), "\n".join(rows) + "\n")
     return paths

@@ -20,7 +20,7 @@ import socket
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 MANIFEST = "manifest.json"
@@ -62,6 +62,25 @@ def _versions(folder: str) -> list[str]:
     return sorted(names, key=lambda n: int(n[len(VERSION_PREFIX):]))
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _temporary(folder: str, suffix: str = "", directory: bool = False) -> str:
+    """A new file (or folder) in ``folder`` to write and rename into place, with the mode the
+    user's umask gives a new file (mkstemp's 0600 would keep colleagues out of a results
+    folder)."""
+    if directory:
+        path = tempfile.mkdtemp(prefix=".partial-", dir=folder)
+    else:
+        fd, path = tempfile.mkstemp(prefix=".partial-", suffix=suffix, dir=folder)
+        os.close(fd)
+    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
+    return path
+
+
 @contextmanager
 def new_version(folder: str, meta: dict) -> Iterator[str]:
     """Yield an empty folder to write a version's files into; on leaving, record their
@@ -69,7 +88,7 @@ def new_version(folder: str, meta: dict) -> Iterator[str]:
     disk, a kill) leaves the previous version as it was."""
     try:
         os.makedirs(folder, exist_ok=True)
-        tmp = tempfile.mkdtemp(prefix=".partial-", dir=folder)
+        tmp = _temporary(folder, directory=True)
     except OSError as error:
         raise CheckpointError(f"cannot write in {folder}: {error.strerror or error}") from None
     try:
@@ -145,22 +164,34 @@ def read_json(path: str):
         raise CheckpointError(f"{path} is corrupt: {first_line(error)}") from None
 
 
-def write_atomic(path: str, text: str) -> None:
-    """Write a whole file under a temporary name, then rename it over ``path``."""
+def write_with(path: str, write: Callable[[str], None]) -> None:
+    """``write(tmp)`` writes the whole file at a temporary path beside ``path``, which is then
+    renamed over ``path``: a kill at any instant leaves the old file or the new one. The
+    suffix is kept, for writers that choose the format by it (matplotlib, imageio)."""
     folder = os.path.dirname(os.path.abspath(path))
     try:
-        fd, tmp = tempfile.mkstemp(prefix=".partial-", dir=folder)
+        tmp = _temporary(folder, suffix=os.path.splitext(path)[1])
     except OSError as error:
         raise CheckpointError(f"cannot write {path}: {error.strerror or error}") from None
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
+        write(tmp)
+        with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except OSError as error:
-        os.unlink(tmp)
-        raise CheckpointError(f"cannot write {path}: {error.strerror or error}") from None
+    except BaseException as error:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        if isinstance(error, OSError):
+            raise CheckpointError(f"cannot write {path}: {error.strerror or error}") from None
+        raise
+
+
+def write_atomic(path: str, text: str) -> None:
+    """Write a whole text file under a temporary name, then rename it over ``path``."""
+    def write(tmp: str) -> None:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+    write_with(path, write)
 
 
 def write_json(path: str, data) -> None:

@@ -123,3 +123,34 @@ def test_first_line_names_a_missing_entry_and_cuts_long_messages():
     assert storage.first_line(KeyError("rng")) == "missing entry 'rng'"
     assert storage.first_line(ValueError("one\ntwo")) == "one"
     assert storage.first_line(RuntimeError("")) == "RuntimeError"
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o002])
+def test_files_written_whole_take_the_users_umask(tmp_path, umask):
+    """Written through temporary files, outputs still get the mode any new file gets (mkstemp's
+    0600 would lock colleagues out of a shared results folder)."""
+    old = os.umask(umask)
+    try:
+        storage.write_atomic(str(tmp_path / "a.csv"), "x\n")
+        storage.write_with(str(tmp_path / "b.png"), lambda p: open(p, "wb").close())
+        save(str(tmp_path / "ckpt"), "one")
+        version = storage.read_version(str(tmp_path / "ckpt"))[0]
+    finally:
+        os.umask(old)
+    for name in ("a.csv", "b.png"):
+        assert os.stat(tmp_path / name).st_mode & 0o777 == 0o666 & ~umask
+    assert os.stat(version).st_mode & 0o777 == 0o777 & ~umask
+
+
+def test_a_writer_that_fails_leaves_the_old_file(tmp_path):
+    path = str(tmp_path / "fig.png")
+    storage.write_atomic(path, "old")
+
+    def broken(tmp):
+        with open(tmp, "w") as f:
+            f.write("half")
+        raise RuntimeError("killed")
+    with pytest.raises(RuntimeError):
+        storage.write_with(path, broken)
+    with open(path) as f:
+        assert f.read() == "old" and os.listdir(tmp_path) == ["fig.png"]
