@@ -396,6 +396,33 @@ _MISSION_WORDS = frozenset(("pick", "up", "or", ",", "a", "an", "the", "object",
 
 MAX_MISSION_WORDS = 100  # the longest mission describe() words has 23
 
+# Nouns for "any object" ("pick up anything"): a mission may name no colour and no type only
+# with one of them.
+ANY_OBJECT = frozenset(("object", "objects", "thing", "things", "item", "items", "anything",
+                        "something", "everything"))
+# Words that take a mission beyond one conjunction (a colour and a type): disjunction,
+# negation and "any object", in goalgebra's wordings and the usual English ones. A translator
+# of conjunctions cannot express a mission that holds one, and must refuse it.
+BEYOND_CONJUNCTIONS = ANY_OBJECT | frozenset((
+    "or", "either", "not", "neither", "nor", "no", "non", "isn", "aren", "except", "but",
+    "other", "apart", "besides", "any"))
+# Words after which a noun phrase cannot end: a mission that ends on one is incomplete
+# ("pick up the", "pick up a ball that is not").
+DANGLING = frozenset(("a", "an", "the", "and", "or", "not", "nor", "neither", "either", "that",
+                      "which", "is", "isn", "but", "except", "than", "any", "of", "non"))
+
+
+def mission_words(text: str) -> list[str]:
+    """The lower-cased words of a mission, punctuation dropped ("isn't" -> "isn", "t")."""
+    return re.findall(r"[a-z]+", text.lower())
+
+
+def incomplete(text: str) -> bool:
+    """Whether a mission stops before it says what to pick up: no word at all, or a last word
+    after which a noun phrase cannot end."""
+    words = mission_words(text)
+    return not words or words[-1] in DANGLING
+
 
 def parse_mission(text: str) -> Expr:
     """Read a mission worded as ``describe`` words them back into an expression."""

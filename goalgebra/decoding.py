@@ -12,7 +12,13 @@ from __future__ import annotations
 
 import torch
 
-from goalgebra.algebra import MAX_MISSION_WORDS, PRIMITIVES
+from goalgebra.algebra import (
+    BEYOND_CONJUNCTIONS,
+    MAX_MISSION_WORDS,
+    PRIMITIVES,
+    incomplete,
+    mission_words,
+)
 
 END = "<end>"
 GRAMMARS: dict[str, tuple[str, ...]] = {
@@ -24,6 +30,7 @@ FROZEN = ("none", "embeddings", "encoder", "lower")
 INITS = ("pretrained", "random")
 MAX_MISSION_CHARS = 500  # MiniLM reads 512 subwords at most
 CONFIDENCE_SAMPLES = 200
+MIN_CONFIDENCE = 0.8  # refuse a reading that fewer sampled readings share
 
 
 class TranslatorError(ValueError):
@@ -45,6 +52,24 @@ def check_mission(mission: object) -> str:
                               f"characters; at most {MAX_MISSION_WORDS} words and "
                               f"{MAX_MISSION_CHARS} characters): {mission[:40]!r}...")
     return mission
+
+
+def unknown_word(tokenizer, mission: str) -> str | None:
+    """The first word of ``mission`` that the tokenizer does not hold whole (split into
+    pieces, or its unknown token: "chartreuse"), or None. Needs a fast tokenizer (word ids);
+    with another, None."""
+    if not getattr(tokenizer, "is_fast", False):
+        return None
+    batch = tokenizer([mission])
+    pieces: dict[int, list[int]] = {}
+    for i, w in zip(batch["input_ids"][0], batch.word_ids(0), strict=True):
+        if w is not None:
+            pieces.setdefault(w, []).append(i)
+    for w, ids in pieces.items():
+        if len(ids) > 1 or ids[0] == tokenizer.unk_token_id:
+            start, end = batch.word_to_chars(0, w)
+            return mission[start:end]
+    return None
 
 
 def well_formed_next(tokens: tuple[str, ...], prefix: list[int], max_tokens: int,
@@ -246,11 +271,37 @@ class AlgebraDecoder:
         seqs = self.sample(mission, samples, generator=torch.Generator().manual_seed(0))
         return sum(mask(q) == greedy for q in seqs) / samples
 
+    # The pointer and the encoder-decoder are trained until their greedy reading is right, not
+    # their sampled ones (after the 18 tasks of `serial`, 64% of the pointer's samples of "pick
+    # up the red ball" agree with its right greedy reading): no confidence is asked of them.
+    min_confidence = 0.0
+
+    @torch.no_grad()
     def check_readable(self, mission: str) -> None:
-        """TranslatorError when the translator should not be trusted with ``mission``; these
-        designs read every mission into some expression, so only the mission's own limits
-        are checked (``phrase.py`` refuses words it cannot read)."""
+        """TranslatorError, in one line naming what is unclear, when the translator should
+        not be trusted with ``mission``: a word it does not know, a mission that stops before
+        naming what to pick up, a word its grammar cannot express (a conjunction holds no
+        "or", "not" or "any"), or a reading that fewer than ``min_confidence`` of sampled
+        readings share (for designs that set it)."""
         check_mission(mission)
+        word = unknown_word(self.tokenizer, mission)
+        if word is not None:
+            raise TranslatorError(f"unknown word {word[:40]!r}: the translator cannot read "
+                                  "this mission")
+        if incomplete(mission):
+            raise TranslatorError(f"{mission[:40]!r} is incomplete: it does not say what to "
+                                  "pick up")
+        if self.grammar == "conjunctive":
+            beyond = next((w for w in mission_words(mission) if w in BEYOND_CONJUNCTIONS), None)
+            if beyond is not None:
+                raise TranslatorError(f"cannot read {beyond!r}: this translator reads one "
+                                      "colour and one type (a conjunction); use one of the "
+                                      "whole language (goalgebra finetune --preset extended)")
+        share = self.confidence(mission) if self.min_confidence > 0 else 1.0
+        if share < self.min_confidence:
+            raise TranslatorError(f"cannot read {mission[:40]!r} confidently: {share:.0%} of "
+                                  "sampled readings agree with the likeliest (at least "
+                                  f"{self.min_confidence:.0%} needed)")
 
     @torch.no_grad()
     def translate(self, mission: str) -> tuple[str, float]:

@@ -42,6 +42,7 @@ import torch
 from torch import nn
 
 from goalgebra.algebra import (
+    ANY_OBJECT,
     COLORS,
     PRIMITIVES,
     TYPES,
@@ -49,8 +50,16 @@ from goalgebra.algebra import (
     Prim,
     conjunction,
     disjunction,
+    mission_words,
 )
-from goalgebra.decoding import INITS, AlgebraDecoder, TranslatorError, check_mission, entropy_of
+from goalgebra.decoding import (
+    INITS,
+    MIN_CONFIDENCE,
+    AlgebraDecoder,
+    TranslatorError,
+    check_mission,
+    entropy_of,
+)
 from goalgebra.options import setting, validate
 
 ROLES: tuple[str, ...] = PRIMITIVES + ("not", "break", "skip")
@@ -73,8 +82,8 @@ class PhraseConfig:
                                         "not")
     break_threshold: float = setting(0.6, "phrase: cosine to 'a' past which a word leans to "
                                           "starting a phrase")
-    min_confidence: float = setting(0.8, "phrase: refuse a mission when fewer sampled readings "
-                                         "agree with the likeliest", minimum=0)
+    min_confidence: float = setting(MIN_CONFIDENCE, "phrase: refuse a mission when fewer "
+                                    "sampled readings agree with the likeliest", minimum=0)
 
     def __post_init__(self):
         validate(self)
@@ -187,6 +196,7 @@ class PhraseTranslator(AlgebraDecoder):
         super().__init__(PhraseNet(encoder, ids, anchors, config), "extended")
         self.tokens, self.end = ROLES, -1  # no end token: one role per word
         self.config, self.tokenizer = config, tokenizer
+        self.min_confidence = config.min_confidence
 
     def context(self, mission: str) -> torch.Tensor:
         """The mission's subword ids, special tokens left out ``[T]``."""
@@ -226,21 +236,12 @@ class PhraseTranslator(AlgebraDecoder):
 
     @torch.no_grad()
     def check_readable(self, mission: str) -> None:
-        """TranslatorError naming the first word unknown to the tokenizer, or saying that the
-        reading is not confident (``confidence`` below ``min_confidence``)."""
-        batch = self.tokenizer([check_mission(mission)])
-        ids, word_of = batch["input_ids"][0], batch.word_ids(0)
-        pieces: dict[int, list[int]] = {}
-        for i, w in zip(ids, word_of, strict=True):
-            if w is not None:
-                pieces.setdefault(w, []).append(i)
-        for w, word_ids in pieces.items():
-            if len(word_ids) > 1 or word_ids[0] == self.tokenizer.unk_token_id:
-                start, end = batch.word_to_chars(0, w)
-                raise TranslatorError(f"unknown word {mission[start:end][:40]!r}: the "
-                                      "translator cannot read this mission")
-        share = self.confidence(mission)
-        if share < self.config.min_confidence:
-            raise TranslatorError(f"cannot read {mission[:40]!r} confidently: {share:.0%} of "
-                                  "sampled readings agree with the likeliest (at least "
-                                  f"{self.config.min_confidence:.0%} needed)")
+        """``AlgebraDecoder.check_readable``, and a mission whose likeliest reading names no
+        colour and no type while none of its words names "any object" is incomplete too
+        ("pick up the thing" reads as any object; "pick up" does not)."""
+        super().check_readable(mission)
+        roles = self.sample(mission, greedy=True)[0]
+        if all(r >= len(PRIMITIVES) for r in roles) and not ANY_OBJECT & set(
+                mission_words(mission)):
+            raise TranslatorError(f"{mission[:40]!r} is incomplete: it does not say what to "
+                                  "pick up")
