@@ -92,9 +92,9 @@ class BaselineConfig:
             raise ValueError("0 <= eps_end <= eps_start <= 1 and gamma <= 1 are needed")
 
 
-PRESETS: dict[str, dict] = {
-    "default": {},
-    "paper": {"preset": "paper", "obs_type": "rgb", "hidden": 512},
+PRESETS: dict[str, BaselineConfig] = {
+    "default": BaselineConfig(),
+    "paper": BaselineConfig(preset="paper", obs_type="rgb", hidden=512),
 }
 
 # --- the tokeniser ------------------------------------------------------------------------------

@@ -294,22 +294,17 @@ def cmd_follow(args) -> None:
 
 
 def _save_gif(path: str, frames: list) -> None:
-    """The episode as an animated GIF, written whole (a temporary file renamed into place)."""
-    import tempfile
-
+    """The episode as an animated GIF, written whole."""
     import imageio.v2 as imageio
     import numpy as np
 
-    folder = os.path.dirname(os.path.abspath(path))
+    from goalgebra import storage
+
     try:
-        fd, tmp = tempfile.mkstemp(prefix=".partial-", suffix=".gif", dir=folder)
-        os.close(fd)
-        imageio.mimsave(tmp, [np.asarray(f) for f in frames], duration=0.3, loop=0)
-        os.replace(tmp, path)
-    except OSError as error:
-        if "tmp" in locals() and os.path.exists(tmp):
-            os.unlink(tmp)
-        raise UsageError(f"cannot write {path}: {error.strerror or error}") from None
+        storage.write_with(path, lambda tmp: imageio.mimsave(
+            tmp, [np.asarray(f) for f in frames], duration=0.3, loop=0))
+    except CheckpointError as error:
+        raise UsageError(str(error)) from None
 
 
 def cmd_train_values(args) -> None:
@@ -317,7 +312,8 @@ def cmd_train_values(args) -> None:
     from goalgebra.dqn_run import train
     from goalgebra.options import overrides
 
-    config = make_config(getattr(args, "preset", "default"), **overrides(args, DQNConfig))
+    given = overrides(args, DQNConfig)
+    config = make_config(given.pop("preset", "default"), **given)
     if config.device == "cuda":
         import torch
 
@@ -378,7 +374,8 @@ def cmd_serial(args) -> None:
     config = _serial_config(args)
     records = run_serial(config, args.out, _values_spec(args), log=_quiet(args),
                          save_models=args.save_models, executor=args.executor,
-                         workers=args.workers if args.executor != "inline" else 1)
+                         workers=args.workers if args.executor != "inline" else 1,
+                         address=args.address)
     summary = summarize(records)
     from goalgebra import storage
 
@@ -401,11 +398,10 @@ def cmd_reproduce(args) -> None:
 
 def cmd_baseline(args) -> None:
     from goalgebra.baseline import PRESETS, BaselineConfig, run_baseline
-    from goalgebra.options import overrides
+    from goalgebra.options import from_preset, overrides
     from goalgebra.serial import summarize
 
-    config = BaselineConfig(**{**PRESETS[args.preset], **overrides(args, BaselineConfig),
-                               "preset": args.preset})
+    config = from_preset(PRESETS, args.preset, **overrides(args, BaselineConfig))
     if config.device == "cuda":
         import torch
 
@@ -466,7 +462,7 @@ def _reproduce_options(p: argparse.ArgumentParser) -> None:
     from goalgebra.experiments import PRESETS, ReproduceConfig
     from goalgebra.options import add_options
 
-    p.description = ("quick (the default): the paper's effects with fewer trials, under 20 "
+    p.description = ("quick (the default): the paper's effects with fewer trials, about 25 "
                      "minutes on 2 cores; paper: everything, 10 trials a setting, hours. "
                      "Resumes where it stopped.")
     p.add_argument("--preset", default="quick", choices=list(PRESETS),

@@ -30,13 +30,13 @@ from torch import nn
 from goalgebra.algebra import ACCEPTS, NUM_GOALS, VALUE_FUNCTIONS
 from goalgebra.env import DISTRACTORS, NO_GOAL, OBS_TYPES, ROOM_SIZE, PickUpObjEnv, Rewards
 from goalgebra.exact import NUM_ACTIONS
-from goalgebra.options import setting, validate
+from goalgebra.options import from_preset, setting, validate
 from goalgebra.rollout import RoomBatch
 
 # --- settings ------------------------------------------------------------------------------
 
 
-@dataclass
+@dataclass(frozen=True)
 class DQNConfig:
     preset: str = setting("default", "settings preset", choices=("default", "paper"))
     num_distractors: int = setting(DISTRACTORS, "distractors in each room", minimum=0,
@@ -103,20 +103,19 @@ class DQNConfig:
         return PickUpObjEnv(**self.room()).observation_space.shape
 
 
-PRESETS: dict[str, dict] = {
-    "default": {},
-    "paper": {"obs_type": "rgb", "network": "per-goal-nature-cnn", "separate_learners": True,
-              "goal_buffer": True, "num_envs": 1, "gamma": 0.99, "lr": 1e-3, "tau": 0.0,
-              "eps_end": 0.1, "eps_steps": 1_000_000, "max_steps": 11_000_000,
-              "double_dqn": False, "eval_every": 10_000, "checkpoint_every": 10_000,
-              "eval_episodes": 50},
+PRESETS: dict[str, DQNConfig] = {
+    "default": DQNConfig(),
+    "paper": DQNConfig(preset="paper", obs_type="rgb", network="per-goal-nature-cnn",
+                       separate_learners=True, goal_buffer=True, num_envs=1, gamma=0.99,
+                       lr=1e-3, tau=0.0, eps_end=0.1, eps_steps=1_000_000,
+                       max_steps=11_000_000, double_dqn=False, eval_every=10_000,
+                       checkpoint_every=10_000, eval_episodes=50),
 }
 
 
-def make_config(preset: str = "default", **overrides) -> DQNConfig:
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
-    return DQNConfig(**{**PRESETS[preset], **overrides, "preset": preset})
+def make_config(preset: str = "default", **fields) -> DQNConfig:
+    """The settings of ``preset`` with ``fields`` replaced."""
+    return from_preset(PRESETS, preset, **fields)
 
 
 TASK_ACCEPTS = torch.tensor(ACCEPTS)  # [value functions, goals]: r_MAX where True, else r_MIN
@@ -137,6 +136,11 @@ class Learner:
     episodes: int = 0
     finished: bool = False
     last_eval: int = 0  # env steps at the last stop-rule check
+
+    @property
+    def label(self) -> str:
+        """How progress lines name it: its one value function, or how many it learns."""
+        return self.names[0] if len(self.names) == 1 else f"{len(self.names)} value functions"
 
 
 # --- replay ----------------------------------------------------------------------------------
@@ -312,7 +316,7 @@ def _train_learner(run, learner: Learner, progress: bool, log) -> None:
     stats = (float("nan"), float("nan"))
     last_ckpt, t0, s0 = learner.env_steps, time.perf_counter(), learner.env_steps
     with Progress(disable=not progress) as bar:
-        task = bar.add_task(",".join(learner.names)[:40], total=run.share,
+        task = bar.add_task(learner.label, total=run.share,
                             completed=learner.env_steps)
         try:
             while learner.env_steps < run.share and not learner.finished:

@@ -272,6 +272,6 @@ def _check_stop_rule(run: Run, learner: Learner, eps: float, stats: tuple[float,
            "eval_success_min_task": scores[worst], "eval_min_task": worst,
            "steps_per_s": round(rate, 1), "wall_s": round(run.wall(), 1)}
     run.record(row)
-    log(f"{row['value_functions'][:40]}: {learner.env_steps:,} env steps, {learner.updates:,} "
+    log(f"{learner.label}: {learner.env_steps:,} env steps, {learner.updates:,} "
         f"updates, worst task success {scores[worst]:.3f} ({worst})"
         + ("" if conj is None else f", conjunctions {conj:.3f}"))

@@ -95,6 +95,22 @@ def _process_pool(fn: Callable, jobs: Sequence[tuple], workers: int,
             raise
 
 
+def check_reachable(address: str, timeout: float = 5.0) -> None:
+    """ValueError in one line when nothing listens at a ``host:port`` cluster address (Ray's
+    own error for it is about authentication tokens); other forms (``auto``, ``ray://``) are
+    left to Ray."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit() or "/" in address:
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as error:
+        raise ValueError(f"--address {address}: no Ray cluster answers there "
+                         f"({error.strerror or error})") from None
+
+
 def _ray(fn: Callable, jobs: Sequence[tuple], workers: int, address: str | None,
          next_job: Callable[[], int | None]) -> Iterator[tuple[int, Any]]:
     try:
@@ -103,8 +119,14 @@ def _ray(fn: Callable, jobs: Sequence[tuple], workers: int, address: str | None,
         raise ValueError("--executor ray needs Ray: pip install 'goalgebra[ray]'") from None
     started = not ray.is_initialized()
     if started:  # an existing cluster, or a local one of `workers` CPUs
-        ray.init(address=address, num_cpus=None if address else workers,
-                 include_dashboard=False, log_to_driver=False, logging_level="error")
+        if address:
+            check_reachable(address)
+        try:
+            ray.init(address=address, num_cpus=None if address else workers,
+                     include_dashboard=False, log_to_driver=False, logging_level="error")
+        except ConnectionError as error:
+            raise ValueError(f"cannot join the Ray cluster at {address}: "
+                             f"{str(error).splitlines()[0] if str(error) else error}") from None
     try:
         remote = ray.remote(num_cpus=1)(_one_thread)
         slots = max(1, int(ray.cluster_resources().get("CPU", workers)))

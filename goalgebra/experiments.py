@@ -10,7 +10,7 @@
 Every trial is an independent job (``goalgebra.executor``: both cores by default) appended to
 its setting's folder as it finishes, so an interrupted run resumes where it stopped and never
 counts a trial twice. Two presets: ``quick`` (the README's first command: the paper's effects
-with fewer trials, on the 2-core CPU in under 20 minutes) and ``paper`` (everything, 10
+with fewer trials, about 25 minutes on the 2-core CPU) and ``paper`` (everything, 10
 trials, hours).
 """
 

@@ -189,6 +189,14 @@ def overrides(args: argparse.Namespace, cls) -> dict[str, Any]:
             if hasattr(args, f.name)}
 
 
+def from_preset(presets: dict[str, Any], name: str, **fields: Any) -> Any:
+    """The config of preset ``name`` with ``fields`` replaced (and validated): the one way every
+    stage turns a named preset and a few changes into its settings."""
+    if name not in presets:
+        raise ValueError(f"unknown preset {name!r}; choose from {', '.join(presets)}")
+    return dataclasses.replace(presets[name], **fields) if fields else presets[name]
+
+
 def with_overrides(config: Any, args: argparse.Namespace) -> Any:
     """``config`` with the fields given on the command line replaced (and validated)."""
     given = overrides(args, type(config))

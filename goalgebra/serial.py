@@ -177,12 +177,13 @@ def trial_job(config: SerialConfig, index: int, values: str, save: str | None,
 
 def run_serial(config: SerialConfig, out: str, values: ValueFunctions | str,
                log: Callable[[str], None] = print, save_models: bool = False,
-               executor: str = "inline", workers: int = 1) -> list[dict]:
+               executor: str = "inline", workers: int = 1, address: str | None = None
+               ) -> list[dict]:
     """All trials, appended to ``out/trials.jsonl`` as each finishes; trials already there (an
     interrupted run) are kept and not run again, an interrupted one is rerun whole.
     ``values``: value functions, or (for the process pool and Ray, where each job loads its
     own) ``exact`` or a train-values run folder. ``save_models``: each trial's final
-    translator in ``out/trial-K``."""
+    translator in ``out/trial-K``. ``address``: the Ray cluster of ``executor="ray"``."""
     from goalgebra.dqn_run import values_of
     from goalgebra.executor import run_jobs
 
@@ -202,7 +203,7 @@ def run_serial(config: SerialConfig, out: str, values: ValueFunctions | str,
                              "'exact' or a train-values run folder")
         label = None if log is not print else os.path.basename(os.path.normpath(out))
         jobs = [(config, i, values, saves[i], label) for i in todo]
-        for k, record in run_jobs(trial_job, jobs, executor, workers):
+        for k, record in run_jobs(trial_job, jobs, executor, workers, address):
             add_trial(out, record)
             log(f"trial {todo[k]} done: steps {record['steps']}")
         return load_trials(out)
@@ -254,15 +255,17 @@ def summarize(records: list[dict]) -> dict:
     iteration 0, and zero-shot accuracy after each task (mean over trials)."""
     steps = np.array([r["steps"] for r in records], dtype=float)  # [trials, tasks]
     mean = steps.mean(0)
-    first = mean[0] if mean[0] > 0 else float("nan")
+
+    def reduction(k: int) -> float | None:  # undefined (not NaN: JSON has none) at task 1 = 0
+        return float(1 - mean[k] / mean[0]) if mean[0] > 0 and len(mean) > k else None
     zero = np.array([[sum(z) / len(z) for z in r["zero_shot"]] for r in records])
     dips = [int(np.sum(np.diff(z) < 0)) for z in zero]
     return {
         "trials": len(records),
         "mean_steps_per_task": mean.round(1).tolist(),
         "total_steps_median": float(np.median(steps.sum(1))),
-        "task2_reduction": float(1 - mean[1] / first) if len(mean) > 1 else None,
-        "last_reduction": float(1 - mean[-1] / first),
+        "task2_reduction": reduction(1) if len(mean) > 1 else None,
+        "last_reduction": reduction(len(mean) - 1),
         "unsolved": int(sum(not s for r in records for s in r["solved"])),
         "solved_at_zero_after_third": float((steps[:, 3:] == 0).mean())
         if steps.shape[1] > 3 else None,

@@ -3,7 +3,6 @@
 import dataclasses
 import json
 
-import numpy as np
 import pytest
 
 from goalgebra.algebra import EXTENDED_FORMS, EXTENDED_WORDINGS, extended_evaluation
@@ -97,7 +96,8 @@ def test_summary_of_synthetic_trials_is_computed_from_the_right_positions():
 
 def test_reductions_are_undefined_when_the_first_task_takes_no_step():
     s = summarize([record(0, [0, 0, 0, 0]), record(1, [0, 2, 0, 0])])
-    assert np.isnan(s["task2_reduction"]) and np.isnan(s["last_reduction"])
+    assert s["task2_reduction"] is None and s["last_reduction"] is None  # JSON has no NaN
+    json.dumps(s, allow_nan=False)
     assert s["solved_at_zero_after_third"] == 1.0  # position 4 only, both trials
     assert s["other_wordings_mean"] is None and s["extended_final_by_form"] is None
 
