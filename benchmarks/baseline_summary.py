@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from goalgebra.serial import load_trials
+from goalgebra.experiments.records import load_trials
 
 
 def main(folder: str) -> None:

@@ -19,10 +19,10 @@ import time
 import numpy as np
 import torch
 
-from goalgebra.algebra import CONJUNCTIONS
-from goalgebra.baseline import BaselineConfig, Learner, learn_task
-from goalgebra.env import PickUpObjEnv
-from goalgebra.rollout import ROOMS, RoomBatch
+from goalgebra.core.algebra import CONJUNCTIONS
+from goalgebra.core.env import PickUpObjEnv
+from goalgebra.core.rollout import ROOMS, RoomBatch
+from goalgebra.experiments.baseline import BaselineConfig, Learner, learn_task
 
 
 def one_task(config: BaselineConfig, fused: bool, task: str) -> tuple[float, dict]:

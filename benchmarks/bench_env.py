@@ -20,12 +20,12 @@ import numpy as np
 import torch
 
 import goalgebra  # noqa: F401  (registers the environments)
-from goalgebra.algebra import CONJUNCTIONS
-from goalgebra.dqn_run import values_of
-from goalgebra.env import PickUpObjEnv
-from goalgebra.exact import ExactValues
-from goalgebra.rollout import RoomBatch
-from goalgebra.values import ComposedPolicy
+from goalgebra.core.algebra import CONJUNCTIONS
+from goalgebra.core.env import PickUpObjEnv
+from goalgebra.core.rollout import RoomBatch
+from goalgebra.values.compose import ComposedPolicy
+from goalgebra.values.dqn_run import values_of
+from goalgebra.values.exact import ExactValues
 
 
 def random_steps(env, steps: int, seed: int = 0) -> float:

@@ -18,16 +18,21 @@ import time
 import numpy as np
 import torch
 
-from goalgebra.algebra import truth_of
-from goalgebra.decoding import FROZEN
-from goalgebra.env import CHECK_EPISODES
-from goalgebra.exact import ExactValues
-from goalgebra.feedback import env_reward
-from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, train_step
-from goalgebra.rollout import RoomBatch
-from goalgebra.seq2seq import Seq2SeqConfig
-from goalgebra.serial import PRESETS
-from goalgebra.translator import build_translator
+from goalgebra.core.algebra import truth_of
+from goalgebra.core.rollout import RoomBatch
+from goalgebra.experiments.serial import PRESETS
+from goalgebra.translators.decoding import FROZEN
+from goalgebra.translators.feedback import env_reward
+from goalgebra.translators.finetune import (
+    CHECK_EPISODES,
+    FinetuneConfig,
+    finetune,
+    make_optimizer,
+    train_step,
+)
+from goalgebra.translators.models import build_translator
+from goalgebra.translators.seq2seq import Seq2SeqConfig
+from goalgebra.values.exact import ExactValues
 
 MISSION = "pick up the red ball"
 SETTINGS = [  # (feedback, update, solved_by)
@@ -54,7 +59,7 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=PRESETS["paper"].finetune.lr)
     parser.add_argument("--entropy-bonus", type=float,
                         default=PRESETS["paper"].finetune.entropy_bonus)
-    parser.add_argument("--out", default="benchmarks/results/translator.json")
+    parser.add_argument("--out", default="runs/translator-bench.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     values, truth = ExactValues(), truth_of(MISSION)

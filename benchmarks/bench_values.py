@@ -20,13 +20,13 @@ import numpy as np
 import torch
 
 from goalgebra import storage
-from goalgebra.algebra import CONJUNCTIONS, EXTENDED, PRIMITIVES
-from goalgebra.dqn import make_config
-from goalgebra.dqn_run import load_run, train
-from goalgebra.exact import ExactValues
-from goalgebra.qnets import LearnedValues
-from goalgebra.rollout import evaluate
-from goalgebra.values import ComposedPolicy
+from goalgebra.core.algebra import CONJUNCTIONS, EXTENDED, PRIMITIVES
+from goalgebra.core.rollout import evaluate
+from goalgebra.values.compose import ComposedPolicy
+from goalgebra.values.dqn import make_config
+from goalgebra.values.dqn_run import load_run, train
+from goalgebra.values.exact import ExactValues
+from goalgebra.values.qnets import LearnedValues
 
 
 def main() -> None:

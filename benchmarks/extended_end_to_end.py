@@ -4,7 +4,7 @@ true task, once with learned value functions and once with exact ones (the upper
 the true expression with both, so that reading and acting are told apart.
 
     .venv/bin/python benchmarks/extended_end_to_end.py --model runs/ext/trial-0 \
-        --run runs/values/d1-s0 --episodes 50 --out benchmarks/results/extended_end_to_end.json
+        --run runs/values/d1-s0 --episodes 50 --out runs/extended_end_to_end.json
 """
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ import collections
 import json
 
 from goalgebra import storage
-from goalgebra.algebra import AlgebraError, equivalent, extended_evaluation, parse
-from goalgebra.decoding import TranslatorError
-from goalgebra.dqn_run import values_of
-from goalgebra.rollout import RoomBatch
-from goalgebra.translator import load_translator
-from goalgebra.values import ComposedPolicy
+from goalgebra.core.algebra import AlgebraError, equivalent, extended_evaluation, parse
+from goalgebra.core.rollout import RoomBatch
+from goalgebra.translators.decoding import TranslatorError
+from goalgebra.translators.models import load_translator
+from goalgebra.values.compose import ComposedPolicy
+from goalgebra.values.dqn_run import values_of
 
 
 def success(values, rooms: RoomBatch, text: str, truth: str, episodes: int, seed: int) -> float:

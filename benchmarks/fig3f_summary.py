@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from goalgebra.serial import load_trials
+from goalgebra.experiments.records import load_trials
 
 MODELS = {  # row name -> folder under the reproduce output
     "baseline (no algebra)": "baseline",

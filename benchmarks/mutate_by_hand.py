@@ -17,16 +17,17 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
-ENV, EXACT = "goalgebra/env.py", "goalgebra/exact.py"
-VALUES, DQN = "goalgebra/values.py", "goalgebra/dqn.py"
-FINETUNE, SERIAL = "goalgebra/finetune.py", "goalgebra/serial.py"
+ENV, EXACT = "goalgebra/core/env.py", "goalgebra/values/exact.py"
+VALUES, DQN = "goalgebra/values/compose.py", "goalgebra/values/dqn.py"
+FINETUNE, SERIAL = "goalgebra/translators/finetune.py", "goalgebra/experiments/records.py"
 T_ENV = ["tests/test_env.py", "tests/test_rollout.py", "tests/test_exact.py"]
 T_EXACT = ["tests/test_exact.py", "tests/test_rollout.py"]
 T_VALUES = ["tests/test_exact.py", "tests/test_rollout.py", "tests/test_feedback.py"]
 T_DQN = ["tests/test_dqn.py"]
 T_SOLVED = ["tests/test_finetune.py", "tests/test_phrase.py"]
-T_SERIAL = ["tests/test_serial.py"]
+T_SERIAL = ["tests/test_records.py"]
 
 # (name, file, original, mutant, tests)
 MUTANTS = [
@@ -92,7 +93,7 @@ MUTANTS = [
     ("env: success reward 2 -> 1", ENV, "success: float = 2.0", "success: float = 1.0", T_ENV),
     ("env: step reward -0.1 -> -0.2", ENV, "step: float = -0.1", "step: float = -0.2", T_ENV),
     ("env: episodes of 40 steps", ENV, "MAX_STEPS = 50", "MAX_STEPS = 40", T_ENV),
-    ("solved: 95 of 100 -> 50", ENV, "CHECK_EPISODES, SOLVED_SUCCESSES = 100, 95",
+    ("solved: 95 of 100 -> 50", FINETUNE, "CHECK_EPISODES, SOLVED_SUCCESSES = 100, 95",
      "CHECK_EPISODES, SOLVED_SUCCESSES = 100, 50", T_SOLVED),
     ("solved: strictly more than needed", FINETUNE, "return wins >= needed, text, wins",
      "return wins > needed, text, wins", T_SOLVED),
@@ -119,10 +120,9 @@ MUTANTS = [
     ("dqn: Q of action 0 instead of the action taken", DQN,
      "q.gather(-1, actions[:, None, None]", "q.gather(-1, (0 * actions)[:, None, None]", T_DQN),
     ("serial: task-2 reduction from the third task", SERIAL,
-     '"task2_reduction": float(1 - mean[1] / first)',
-     '"task2_reduction": float(1 - mean[2] / first)', T_SERIAL),
-    ("serial: last reduction from the one before", SERIAL, "float(1 - mean[-1] / first)",
-     "float(1 - mean[-2] / first)", T_SERIAL),
+     '"task2_reduction": reduction(1)', '"task2_reduction": reduction(2)', T_SERIAL),
+    ("serial: last reduction from the one before", SERIAL, "reduction(len(mean) - 1)",
+     "reduction(len(mean) - 2)", T_SERIAL),
     ("serial: solved at 0 counted from the second task", SERIAL, "(steps[:, 3:] == 0).mean()",
      "(steps[:, 1:] == 0).mean()", T_SERIAL),
     ("serial: unsolved counts the solved", SERIAL, "int(sum(not s for r in records",
@@ -166,7 +166,14 @@ def main() -> None:
     ap.add_argument("--only", default="", help="run the mutants whose name starts so")
     ap.add_argument("--timeout", type=int, default=900, help="seconds per mutant")
     ap.add_argument("--out", default="mutants.json", help="results, one object per mutant")
+    ap.add_argument("--check", action="store_true",
+                    help="only check that every mutant's original occurs once in its file")
     args = ap.parse_args()
+    if args.check:
+        stale = [f"{name}: {path}" for name, path, old, _, _ in MUTANTS
+                 if not os.path.exists(path) or Path(path).read_text().count(old) != 1]
+        print("\n".join(stale) or f"all {len(MUTANTS)} mutants apply")
+        raise SystemExit(1 if stale else 0)
     results = []
     for name, path, old, new, tests in MUTANTS:
         if name.startswith(args.only):

@@ -1,6 +1,6 @@
 """Markdown table of `goalgebra serial` runs (their trials.jsonl), for RESULTS.md.
 
-    .venv/bin/python benchmarks/serial_table.py benchmarks/results/serial/*
+    .venv/bin/python benchmarks/serial_table.py runs/serial/*
 """
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 import sys
 
-from goalgebra.serial import load_trials, summarize
+from goalgebra.experiments.records import load_trials, summarize
 
 
 def main(runs: list[str]) -> None:

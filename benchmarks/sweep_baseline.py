@@ -15,8 +15,8 @@ import dataclasses
 import itertools
 import os
 
-from goalgebra.baseline import BaselineConfig, run_baseline
-from goalgebra.executor import run_jobs
+from goalgebra.experiments.baseline import BaselineConfig, run_baseline
+from goalgebra.experiments.executor import run_jobs
 
 
 def one(config: BaselineConfig, out: str) -> dict:
@@ -28,12 +28,15 @@ def main() -> None:
     parser.add_argument("--tasks", type=int, default=3)
     parser.add_argument("--eps-steps", type=int, nargs="+", default=[2_000, 5_000, 10_000])
     parser.add_argument("--lr", type=float, nargs="+", default=[1e-4, 5e-4, 1e-3])
+    parser.add_argument("--max-steps", type=int, default=BaselineConfig().max_steps,
+                        help="training steps per task at most")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="runs/sweep-baseline")
     args = parser.parse_args()
     grid = list(itertools.product(args.eps_steps, args.lr))
     jobs = [(dataclasses.replace(BaselineConfig(), trials=1, tasks=args.tasks, eps_steps=e,
-                                 lr=lr), os.path.join(args.out, f"eps{e}-lr{lr:g}"))
+                                 lr=lr, max_steps=args.max_steps),
+             os.path.join(args.out, f"eps{e}-lr{lr:g}"))
             for e, lr in grid]
     print("| eps_steps | lr | steps per task | solved |")
     print("|---:|---:|---|---:|")

@@ -7,8 +7,13 @@ same translations.
 import os
 import tempfile
 
-from goalgebra.algebra import CONJUNCTIONS, mission_of
-from goalgebra.translator import build_translator, config_for, load_translator, save_translator
+from goalgebra.core.algebra import CONJUNCTIONS, mission_of
+from goalgebra.translators.models import (
+    build_translator,
+    config_for,
+    load_translator,
+    save_translator,
+)
 
 
 def folder_bytes(folder: str) -> int:

@@ -1,5 +1,34 @@
-"""goalgebra: follow language instructions by composing value functions with Boolean algebra."""
+"""goalgebra: follow language instructions by composing value functions with Boolean algebra.
 
-from goalgebra.env import register_envs
+    import goalgebra                 # registers goalgebra/PickUpObj-v0 and friends
+    task = goalgebra.parse("pickup_ball and not pickup_red")
+    policy = goalgebra.ComposedPolicy(goalgebra.ExactValues(), task)
+
+The stages are subpackages, each importing only those before it: ``core`` (algebra, room,
+rollouts), ``values``, ``translators``, ``experiments``. The public names below are loaded on
+first use, so that ``import goalgebra`` (and ``goalgebra parse``) does not import torch.
+"""
+
+from importlib import import_module
+
+from goalgebra.core.env import register_envs
 
 register_envs()
+
+_PUBLIC = {
+    "parse": "goalgebra.core.algebra", "describe": "goalgebra.core.algebra",
+    "goal_indices": "goalgebra.core.algebra", "equivalent": "goalgebra.core.algebra",
+    "PickUpObjEnv": "goalgebra.core.env", "Rewards": "goalgebra.core.env",
+    "ComposedPolicy": "goalgebra.values.compose", "compose": "goalgebra.values.compose",
+    "ExactValues": "goalgebra.values.exact",
+    "build_translator": "goalgebra.translators.models",
+    "load_translator": "goalgebra.translators.models",
+    "save_translator": "goalgebra.translators.models",
+}
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        return getattr(import_module(_PUBLIC[name]), name)
+    raise AttributeError(f"module 'goalgebra' has no attribute {name!r}")

@@ -13,7 +13,8 @@ import os
 import re
 import sys
 
-from goalgebra.algebra import (
+from goalgebra import storage
+from goalgebra.core.algebra import (
     TASK_SETS,
     AlgebraError,
     canonical,
@@ -27,7 +28,7 @@ from goalgebra.algebra import (
     truth_of,
 )
 from goalgebra.storage import CheckpointError
-from goalgebra.translator import DEFAULT_TRANSLATOR  # noqa: E402
+from goalgebra.translators.models import DEFAULT_TRANSLATOR  # noqa: E402
 
 
 class UsageError(Exception):
@@ -74,7 +75,7 @@ def _value_options(p: argparse.ArgumentParser) -> None:
 
 
 def _room_options(p: argparse.ArgumentParser, episodes: int | None = None) -> None:
-    from goalgebra.env import DISTRACTORS, ROOM_SIZE
+    from goalgebra.core.env import DISTRACTORS, ROOM_SIZE
 
     p.add_argument("--distractors", type=_count, default=DISTRACTORS,
                    help=f"distractors in each room (default: {DISTRACTORS})")
@@ -96,7 +97,7 @@ def _values_spec(args) -> str:
 
 
 def _executor_options(p: argparse.ArgumentParser) -> None:
-    from goalgebra.executor import EXECUTORS
+    from goalgebra.experiments.executor import EXECUTORS
 
     p.add_argument("--executor", default="process", choices=EXECUTORS,
                    help="where trials run: a local process pool, a Ray cluster (pip install "
@@ -107,16 +108,24 @@ def _executor_options(p: argparse.ArgumentParser) -> None:
                    help="with --executor ray: an existing cluster (default: start a local one)")
 
 
+def _on_device(config):
+    """``config``, or a one-line refusal when it asks for a CUDA device that is not here."""
+    if config.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: no CUDA device is available here")
+    return config
+
+
 def _values(args):
     """The value functions named by --policy (and --run), and the room settings they read."""
-    if args.policy == "exact":
-        from goalgebra.exact import ExactValues
+    if _values_spec(args) == "exact":
+        from goalgebra.values.exact import ExactValues
 
         return ExactValues(), {}
-    if not getattr(args, "run", None):
-        raise UsageError("--policy learned needs --run DIR")
-    from goalgebra.dqn_run import load_run
-    from goalgebra.qnets import LearnedValues
+    from goalgebra.values.dqn_run import load_run
+    from goalgebra.values.qnets import LearnedValues
 
     run = load_run(args.run)
     room = run.config.room()
@@ -130,7 +139,7 @@ def _translator_options(p: argparse.ArgumentParser, preset) -> None:
     """The translator's options: those of every design, each shown with the preset's value
     (an option two designs share is declared once)."""
     from goalgebra.options import add_options
-    from goalgebra.translator import DESIGNS
+    from goalgebra.translators.models import DESIGNS
 
     shown = preset.translator
     p.add_argument("--design", choices=list(DESIGNS), default=argparse.SUPPRESS,
@@ -148,7 +157,7 @@ def _translator_config(args, preset):
     """The preset's translator config with the options given; an option of another design
     is refused."""
     from goalgebra.options import overrides
-    from goalgebra.translator import DESIGNS
+    from goalgebra.translators.models import DESIGNS
 
     design = getattr(args, "design", preset.translator.design)
     cls = DESIGNS[design]
@@ -164,7 +173,7 @@ def _translator_config(args, preset):
 
 
 def _preset(args):
-    from goalgebra.serial import PRESETS
+    from goalgebra.experiments.serial import PRESETS
 
     return PRESETS[args.preset]
 
@@ -173,9 +182,9 @@ def _serial_config(args):
     """The SerialConfig of --preset with every option given."""
     import dataclasses
 
-    from goalgebra.finetune import FinetuneConfig
+    from goalgebra.experiments.serial import SerialConfig
     from goalgebra.options import overrides
-    from goalgebra.serial import SerialConfig
+    from goalgebra.translators.finetune import FinetuneConfig
 
     preset = _preset(args)
     tune = dataclasses.replace(preset.finetune, **overrides(args, FinetuneConfig))
@@ -219,22 +228,25 @@ def _tasks(spec: str) -> tuple[str, ...]:
 
 
 def cmd_evaluate(args) -> None:
-    from goalgebra.rollout import evaluate
-    from goalgebra.values import ComposedPolicy
+    from goalgebra.core.rollout import evaluate
+    from goalgebra.values.compose import ComposedPolicy
 
-    tasks = _tasks(args.tasks)
     values, room = _values(args)
-    report = evaluate(lambda task: ComposedPolicy(values, task), tasks, args.episodes,
-                      seed=args.seed, num_envs=args.envs, num_distractors=args.distractors,
-                      room_size=args.room_size, **room)
+    report = evaluate(lambda task: ComposedPolicy(values, task), _tasks(args.tasks),
+                      args.episodes, seed=args.seed, num_envs=args.envs,
+                      num_distractors=args.distractors, room_size=args.room_size, **room)
     if args.json:
         print(json.dumps(report))
         return
+    _print_table(f"{args.policy} policy, {args.distractors} distractor(s), {args.episodes} "
+                 f"episodes per task, seed {args.seed}", report)
+
+
+def _print_table(title: str, report: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"{args.policy} policy, {args.distractors} distractor(s), "
-                        f"{args.episodes} episodes per task, seed {args.seed}")
+    table = Table(title=title)
     for column, justify in (("task", "left"), ("success", "right"), ("mean steps", "right")):
         table.add_column(column, justify=justify)
     for task, r in report["tasks"].items():
@@ -244,150 +256,99 @@ def cmd_evaluate(args) -> None:
 
 
 def _load_translator(model: str):
-    from goalgebra.translator import load_translator
+    from goalgebra.translators.models import load_translator
 
     return load_translator(model)[0]
 
 
 def cmd_follow(args) -> None:
-    from goalgebra.env import PickUpObjEnv
-    from goalgebra.values import ComposedPolicy
+    from goalgebra.core.env import PickUpObjEnv
+    from goalgebra.values.compose import ComposedPolicy, act_out
 
     if args.gif and not os.path.isdir(os.path.dirname(os.path.abspath(args.gif))):
         raise UsageError(f"cannot write {args.gif}: its folder does not exist")
-    if args.grammar_parser:
-        expr = satisfiable(parse_mission(args.mission))
-    else:
-        model = args.model or DEFAULT_TRANSLATOR
-        if not os.path.exists(model):
-            raise UsageError(f"no translator in {model}: make one with `goalgebra reproduce` "
-                             "or `goalgebra finetune`, or pass --model DIR or --grammar-parser")
-        translator = _load_translator(model)
-        translator.check_readable(args.mission)
-        text, prob = translator.translate(args.mission)
-        print(f"translated: {text} (probability {prob:.3f}; "
-              f"{translator.confidence(args.mission):.0%} of sampled readings agree)")
-        expr = satisfiable(parse(text))
+    expr = _read_mission(args)
     values, room = _values(args)
-    policy = ComposedPolicy(values, expr)
     env = PickUpObjEnv(task=expr, num_distractors=args.distractors, room_size=args.room_size,
                        **room)
-    obs, info = env.reset(seed=args.seed)
-    print(f"mission:    {args.mission}")
-    print(f"expression: {canonical(expr)}")
-    print(f"room:       {info['mission']}")
-    frames = [env.get_frame(highlight=False, tile_size=32)] if args.gif else []
-    steps, done = 0, False
-    while not done:
-        action = int(policy(obs[None], info["goals_present"][None])[0])
-        obs, _, terminated, truncated, info = env.step(action)
-        steps += 1
-        done = terminated or truncated
-        if args.gif:
-            frames.append(env.get_frame(highlight=False, tile_size=32))
-    picked = "nothing" if info["goal"] < 0 else goal_name(info["goal"])
-    print(f"result:     {'success' if info['success'] else 'failure'} in {steps} steps "
+    episode = act_out(ComposedPolicy(values, expr), env, args.seed, frames=bool(args.gif))
+    picked = "nothing" if episode["goal"] < 0 else goal_name(episode["goal"])
+    print(f"mission:    {args.mission}\nexpression: {canonical(expr)}\n"
+          f"room:       {episode['mission']}\nresult:     "
+          f"{'success' if episode['success'] else 'failure'} in {episode['steps']} steps "
           f"(picked up {picked})")
     if args.gif:
-        _save_gif(args.gif, frames)
+        storage.write_gif(args.gif, episode["frames"])
         print(f"gif:        {args.gif}")
 
 
-def _save_gif(path: str, frames: list) -> None:
-    """The episode as an animated GIF, written whole."""
-    import imageio.v2 as imageio
-    import numpy as np
-
-    from goalgebra import storage
-
-    try:
-        storage.write_with(path, lambda tmp: imageio.mimsave(
-            tmp, [np.asarray(f) for f in frames], duration=0.3, loop=0))
-    except CheckpointError as error:
-        raise UsageError(str(error)) from None
+def _read_mission(args):
+    """The expression follow acts on: read by the mission grammar, or by the translator
+    (refusing what it cannot read)."""
+    if args.grammar_parser:
+        return satisfiable(parse_mission(args.mission))
+    model = args.model or DEFAULT_TRANSLATOR
+    if not os.path.exists(model):
+        raise UsageError(f"no translator in {model}: make one with `goalgebra reproduce` "
+                         "or `goalgebra finetune`, or pass --model DIR or --grammar-parser")
+    translator = _load_translator(model)
+    translator.check_readable(args.mission)
+    text, prob = translator.translate(args.mission)
+    print(f"translated: {text} (probability {prob:.3f})")
+    return satisfiable(parse(text))
 
 
 def cmd_train_values(args) -> None:
-    from goalgebra.dqn import DQNConfig, make_config
-    from goalgebra.dqn_run import train
     from goalgebra.options import overrides
+    from goalgebra.values.dqn import DQNConfig, make_config
+    from goalgebra.values.dqn_run import train
 
     given = overrides(args, DQNConfig)
-    config = make_config(given.pop("preset", "default"), **given)
-    if config.device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageError("--device cuda: no CUDA device is available here")
+    config = _on_device(make_config(given.pop("preset", "default"), **given))
     train(config, args.run, resume=args.resume, progress=not args.quiet, log=_quiet(args))
     print(f"run saved in {args.run}")
 
 
 def cmd_table(args) -> None:
     if args.which == "serial":
-        from goalgebra.report import headline_table
+        from goalgebra.experiments.report import headline_table
 
         print(headline_table(args.runs, csv_path=args.csv))
         return
-    from goalgebra.report import primitives_table
+    from goalgebra.experiments.report import primitives_table
 
     print(primitives_table(args.runs, args.episodes, args.seed, csv_path=args.csv))
 
 
 def cmd_finetune(args) -> None:
-    import torch
-
-    from goalgebra.finetune import finetune, make_optimizer
-    from goalgebra.translator import build_translator, load_translator, save_translator
+    from goalgebra.translators.finetune import finetune_and_save
 
     config = _serial_config(args)
-    truth = truth_of(args.mission)
-    from goalgebra import storage
-
-    if storage.has_version(args.out) and args.out != args.from_:
-        raise UsageError(f"{args.out} already holds a translator; choose another --out (or "
-                         "--from it to train it further)")
-    torch.manual_seed(config.finetune.seed)
-    if config.finetune.update == "paper" and config.translator.design != "seq2seq":
-        raise UsageError("--update paper is the encoder-decoder's loss: use --design seq2seq")
-    history: list[dict] = []
-    if args.from_:
-        translator, meta = load_translator(args.from_)
-        history = meta.get("history", [])
-    else:
-        translator = build_translator(config.translator)
-    values, _ = _values(args)
-    result = finetune(translator, make_optimizer(translator, config.finetune), args.mission,
-                      truth, values, config.finetune, log=_quiet(args))
+    truth_of(args.mission)  # a mission the grammar cannot read is refused before any loading
+    result = finetune_and_save(config.translator, config.finetune, args.mission,
+                               _values(args)[0], args.out, args.from_, log=_quiet(args))
     state = "solved" if result["solved"] else "not solved"
     print(f"{state} in {result['steps']} steps ({result['samples']} samples): "
           f"'{result['checks'][-1]['greedy']}' for '{args.mission}'")
-    history.append({"mission": args.mission, "truth": truth,
-                    **{k: result[k] for k in ("solved", "steps", "samples")}})
-    save_translator(translator, args.out, history)
     print(f"translator saved in {args.out}")
 
 
 def cmd_serial(args) -> None:
-    from goalgebra.serial import run_serial, summarize
+    from goalgebra.experiments.serial import run_serial
 
-    config = _serial_config(args)
-    records = run_serial(config, args.out, _values_spec(args), log=_quiet(args),
+    records = run_serial(_serial_config(args), args.out, _values_spec(args), log=_quiet(args),
                          save_models=args.save_models, executor=args.executor,
                          workers=args.workers if args.executor != "inline" else 1,
                          address=args.address)
-    summary = summarize(records)
-    from goalgebra import storage
-
-    storage.write_json(os.path.join(args.out, "summary.json"), summary)
+    summary = storage.read_json(os.path.join(args.out, "summary.json"))
     keys = ("trials", "mean_steps_per_task", "task2_reduction", "last_reduction",
             "solved_at_zero_after_third", "zero_shot_final", "unsolved")
     print(json.dumps({k: summary[k] for k in keys}))
-    print(f"trials, results.csv, summary and config in {args.out}")
+    print(f"{len(records)} trials, results.csv, summary and config in {args.out}")
 
 
 def cmd_reproduce(args) -> None:
-    from goalgebra.experiments import PRESETS, reproduce
+    from goalgebra.experiments.reproduce import PRESETS, reproduce
     from goalgebra.options import with_overrides
 
     config = with_overrides(PRESETS[args.preset], args)
@@ -397,16 +358,11 @@ def cmd_reproduce(args) -> None:
 
 
 def cmd_baseline(args) -> None:
-    from goalgebra.baseline import PRESETS, BaselineConfig, run_baseline
+    from goalgebra.experiments.baseline import PRESETS, BaselineConfig, run_baseline
+    from goalgebra.experiments.records import summarize
     from goalgebra.options import from_preset, overrides
-    from goalgebra.serial import summarize
 
-    config = from_preset(PRESETS, args.preset, **overrides(args, BaselineConfig))
-    if config.device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageError("--device cuda: no CUDA device is available here")
+    config = _on_device(from_preset(PRESETS, args.preset, **overrides(args, BaselineConfig)))
     records = run_baseline(config, args.out, _quiet(args), args.executor,
                            args.workers if args.executor != "inline" else 1, args.address)
     summary = summarize(records)
@@ -416,8 +372,8 @@ def cmd_baseline(args) -> None:
 
 
 def cmd_plot(args) -> None:
-    from goalgebra.experiments import write_outputs
-    from goalgebra.plots import is_reproduce_folder, plot_serial
+    from goalgebra.experiments.plots import is_reproduce_folder, plot_serial
+    from goalgebra.experiments.reproduce import write_outputs
 
     if len(args.runs) == 1 and is_reproduce_folder(args.runs[0]):
         report = write_outputs(args.runs[0])
@@ -439,9 +395,9 @@ def cmd_translate(args) -> None:
 
 
 def _serial_options(p: argparse.ArgumentParser) -> None:
-    from goalgebra.finetune import FinetuneConfig
+    from goalgebra.experiments.serial import PRESETS, SerialConfig
     from goalgebra.options import add_options
-    from goalgebra.serial import PRESETS, SerialConfig
+    from goalgebra.translators.finetune import FinetuneConfig
 
     p.description = ("The paper's transfer experiment: a fresh translator per trial learns the "
                      "18 missions in a shuffled order.")
@@ -459,7 +415,7 @@ def _serial_options(p: argparse.ArgumentParser) -> None:
 
 
 def _reproduce_options(p: argparse.ArgumentParser) -> None:
-    from goalgebra.experiments import PRESETS, ReproduceConfig
+    from goalgebra.experiments.reproduce import PRESETS, ReproduceConfig
     from goalgebra.options import add_options
 
     p.description = ("quick (the default): the paper's effects with fewer trials, about 25 "
@@ -481,7 +437,7 @@ def _reproduce_options(p: argparse.ArgumentParser) -> None:
 
 
 def _baseline_options(p: argparse.ArgumentParser) -> None:
-    from goalgebra.baseline import BaselineConfig
+    from goalgebra.experiments.baseline import BaselineConfig
     from goalgebra.options import add_options
 
     p.add_argument("--preset", default="default", choices=["default", "paper"],
@@ -495,9 +451,9 @@ def _baseline_options(p: argparse.ArgumentParser) -> None:
 
 
 def _finetune_options(p: argparse.ArgumentParser) -> None:
-    from goalgebra.finetune import FinetuneConfig
+    from goalgebra.experiments.serial import PRESETS
     from goalgebra.options import add_options
-    from goalgebra.serial import PRESETS
+    from goalgebra.translators.finetune import FinetuneConfig
 
     p.add_argument("--mission", required=True, help="a mission in BabyAI's words")
     _preset_option(p, default="extended")  # a translator for follow: the whole language
@@ -514,8 +470,8 @@ def _finetune_options(p: argparse.ArgumentParser) -> None:
 
 
 def _train_values_options(p: argparse.ArgumentParser) -> None:
-    from goalgebra.dqn import DQNConfig
     from goalgebra.options import add_options
+    from goalgebra.values.dqn import DQNConfig
 
     p.add_argument("--run", metavar="DIR", required=True, help="folder for checkpoints, metrics")
     add_options(p, DQNConfig)
@@ -529,7 +485,7 @@ def _evaluate_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", default="conjunctions",
                    help=f"{', '.join(TASK_SETS)}, or one expression (default: conjunctions)")
     _room_options(p, episodes=200)
-    from goalgebra.rollout import ROOMS
+    from goalgebra.core.rollout import ROOMS
 
     p.add_argument("--envs", type=_positive, default=ROOMS,
                    help=f"rooms stepped together (default: {ROOMS})")
@@ -615,7 +571,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from goalgebra.decoding import TranslatorError
+    from goalgebra.translators.decoding import TranslatorError
 
     argv = sys.argv[1:] if argv is None else argv
     try:

@@ -108,6 +108,8 @@ def from_dict(cls, data: Any, what: str):
             value = tuple(value)  # JSON has no tuples: a saved tuple reads back as a list
         classes = [a for a in typing.get_args(kind) if dataclasses.is_dataclass(a)] \
             if _is_union(kind) else [kind] if dataclasses.is_dataclass(kind) else []
+        if value is None and type(None) in typing.get_args(kind):
+            classes = []  # an optional config left out
         if len(classes) > 1 and isinstance(value, dict):  # a union of configs: the one whose
             classes = [c for c in classes if value.get("design") in  # design it names
                        _field(c, "design").metadata.get("choices") or ()] or classes

@@ -194,6 +194,14 @@ def write_atomic(path: str, text: str) -> None:
     write_with(path, write)
 
 
+def write_gif(path: str, frames: list, seconds_per_frame: float = 0.3) -> None:
+    """An animated GIF of ``frames`` (``[H, W, 3]`` arrays), written whole."""
+    import imageio.v2 as imageio  # only the commands that write a GIF pay for it
+
+    write_with(path, lambda tmp: imageio.mimsave(tmp, frames, duration=seconds_per_frame,
+                                                 loop=0))
+
+
 def write_json(path: str, data) -> None:
     write_atomic(path, json.dumps(data, indent=2) + "\n")
 

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import settings
 from hypothesis import strategies as st
 
-from goalgebra.algebra import PRIMITIVES, And, Not, Or, Prim
-from goalgebra.env import PickUpObjEnv
+from goalgebra.core.algebra import PRIMITIVES, And, Not, Or, Prim
+from goalgebra.core.env import PickUpObjEnv
 
 settings.register_profile("ci", derandomize=True, deadline=None, max_examples=100)
 settings.load_profile("ci")
@@ -57,7 +57,7 @@ MISSION = "pick up the red ball"
 def tokenizer():
     from transformers import AutoTokenizer
 
-    from goalgebra.translator import minilm_path
+    from goalgebra.translators.models import minilm_path
 
     return AutoTokenizer.from_pretrained(minilm_path())
 
@@ -100,7 +100,7 @@ def encoder():
     """The pretrained MiniLM encoder and its tokenizer, as the pointer translator reads them."""
     from transformers import AutoTokenizer, BertModel
 
-    from goalgebra.translator import minilm_path
+    from goalgebra.translators.models import minilm_path
 
     path = minilm_path()
     return BertModel.from_pretrained(path, add_pooling_layer=False), \
@@ -129,8 +129,8 @@ def small_run(tmp_path_factory):
     """A short default-preset run in a small room (5 x 5, 3 x 3 inside)."""
     import torch
 
-    from goalgebra.dqn import make_config
-    from goalgebra.dqn_run import train
+    from goalgebra.values.dqn import make_config
+    from goalgebra.values.dqn_run import train
 
     run = str(tmp_path_factory.mktemp("runs") / "small")
     torch.manual_seed(0)

@@ -2,7 +2,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from goalgebra.algebra import (
+from goalgebra.core.algebra import (
     ALL_GOALS_MASK,
     CONJUNCTIONS,
     EXTENDED,
@@ -200,7 +200,7 @@ def test_extended_tasks_are_satisfiable_and_worded():
 
 
 def test_the_transfer_missions_are_babyai_wordings_read_back_as_their_tasks():
-    from goalgebra.algebra import CONJUNCTIONS, mission_of, reading_sets, truth_of
+    from goalgebra.core.algebra import CONJUNCTIONS, mission_of, reading_sets, truth_of
 
     for task in CONJUNCTIONS:
         assert equivalent(truth_of(mission_of(task)), task)
@@ -236,7 +236,7 @@ def test_canonical_text_parenthesises_only_where_needed():
 
 
 def test_accepts_is_each_value_functions_goal_set():
-    from goalgebra.algebra import ACCEPTS, GOALS, VALUE_FUNCTIONS
+    from goalgebra.core.algebra import ACCEPTS, GOALS, VALUE_FUNCTIONS
 
     for name, row in zip(VALUE_FUNCTIONS, ACCEPTS, strict=True):
         word = name.removeprefix("pickup_")

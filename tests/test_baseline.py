@@ -9,8 +9,14 @@ import sys
 import pytest
 import torch
 
-from goalgebra.baseline import BaselineConfig, Learner, batch_tokens, run_baseline, tokens
-from goalgebra.env import PickUpObjEnv
+from goalgebra.core.env import PickUpObjEnv
+from goalgebra.experiments.baseline import (
+    BaselineConfig,
+    Learner,
+    batch_tokens,
+    run_baseline,
+    tokens,
+)
 from tests.conftest import cli, one_line_error
 
 
@@ -44,7 +50,7 @@ def test_a_killed_trial_resumes_without_losing_finished_tasks(tmp_path):
     config = dataclasses.replace(EASY, tasks=2, max_steps=600, check_every=300)
     out = str(tmp_path / "run")
     script = ("import sys, torch\ntorch.set_num_threads(1)\n"
-              "from goalgebra.baseline import BaselineConfig, run_baseline\n"
+              "from goalgebra.experiments.baseline import BaselineConfig, run_baseline\n"
               f"run_baseline(BaselineConfig(**{dataclasses.asdict(config)!r}), {out!r})\n")
     proc = subprocess.Popen([sys.executable, "-u", "-c", script], stdout=subprocess.PIPE,
                             text=True)

@@ -112,8 +112,8 @@ def test_every_subcommand_is_smoke_tested():
 def pointer_model(tmp_path_factory):
     """A pointer translator (the design of serial's default), pretrained, saved as serial
     saves it."""
-    from goalgebra.pointer import PointerConfig
-    from goalgebra.translator import build_translator, save_translator
+    from goalgebra.translators.models import build_translator, save_translator
+    from goalgebra.translators.pointer import PointerConfig
 
     folder = str(tmp_path_factory.mktemp("pointer") / "model")
     save_translator(build_translator(PointerConfig()), folder, [])
@@ -122,8 +122,8 @@ def pointer_model(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def phrase_model(tmp_path_factory):
-    from goalgebra.phrase import PhraseConfig
-    from goalgebra.translator import build_translator, save_translator
+    from goalgebra.translators.models import build_translator, save_translator
+    from goalgebra.translators.phrase import PhraseConfig
 
     folder = str(tmp_path_factory.mktemp("phrase") / "model")
     save_translator(build_translator(PhraseConfig()), folder, [])

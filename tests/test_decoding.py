@@ -5,8 +5,8 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from goalgebra.algebra import AlgebraError, goal_mask, parse
-from goalgebra.decoding import (
+from goalgebra.core.algebra import AlgebraError, goal_mask, parse
+from goalgebra.translators.decoding import (
     END,
     GRAMMARS,
     MAX_TOKENS,

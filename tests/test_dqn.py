@@ -4,13 +4,20 @@ import numpy as np
 import pytest
 import torch
 
-from goalgebra.algebra import CONJUNCTIONS, NUM_GOALS, VALUE_FUNCTIONS
-from goalgebra.dqn import DQNConfig, Learner, Replay, epsilon, make_config, td_loss, td_targets
-from goalgebra.env import PickUpObjEnv
-from goalgebra.exact import NUM_ACTIONS
-from goalgebra.qnets import LearnedValues
-from goalgebra.rollout import evaluate
-from goalgebra.values import ComposedPolicy
+from goalgebra.core.algebra import CONJUNCTIONS, NUM_GOALS, VALUE_FUNCTIONS
+from goalgebra.core.env import NUM_ACTIONS, PickUpObjEnv
+from goalgebra.core.rollout import evaluate
+from goalgebra.values.compose import ComposedPolicy
+from goalgebra.values.dqn import (
+    DQNConfig,
+    Learner,
+    Replay,
+    epsilon,
+    make_config,
+    td_loss,
+    td_targets,
+)
+from goalgebra.values.qnets import LearnedValues
 
 QUIET = {"progress": False, "log": lambda _: None}
 

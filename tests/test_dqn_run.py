@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from goalgebra.algebra import VALUE_FUNCTIONS
-from goalgebra.dqn import make_config
-from goalgebra.dqn_run import load_run, train
-from goalgebra.env import PickUpObjEnv
-from goalgebra.qnets import LearnedValues, NatureCNN, PerGoalQNetwork
+from goalgebra.core.algebra import VALUE_FUNCTIONS
+from goalgebra.core.env import PickUpObjEnv
 from goalgebra.storage import CheckpointError
+from goalgebra.values.dqn import make_config
+from goalgebra.values.dqn_run import load_run, train
+from goalgebra.values.qnets import LearnedValues, NatureCNN, PerGoalQNetwork
 from tests.conftest import cli, one_line_error
 from tests.test_dqn import QUIET
 
@@ -84,8 +84,8 @@ import safetensors.torch
 import torch
 torch.set_num_threads(1)
 from goalgebra import storage
-from goalgebra.dqn import make_config
-from goalgebra.dqn_run import train
+from goalgebra.values.dqn import make_config
+from goalgebra.values.dqn_run import train
 point, n, run = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 calls = {"n": 0}
 def after(fn, when):

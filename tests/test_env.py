@@ -5,8 +5,16 @@ from gymnasium.utils.env_checker import check_env
 from minigrid.envs.babyai.core.verifier import ObjDesc, PickupInstr
 
 import goalgebra  # noqa: F401  (registers the environments)
-from goalgebra.algebra import COLORS, CONJUNCTIONS, EXTENDED, GOALS, PRIMITIVES, as_expr, goal_mask
-from goalgebra.env import PAPER_REWARDS, PickUpObjEnv, SealedBox
+from goalgebra.core.algebra import (
+    COLORS,
+    CONJUNCTIONS,
+    EXTENDED,
+    GOALS,
+    PRIMITIVES,
+    as_expr,
+    goal_mask,
+)
+from goalgebra.core.env import PAPER_REWARDS, PickUpObjEnv, SealedBox
 
 PICKUP, TOGGLE = 3, 5
 

@@ -9,10 +9,10 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from goalgebra.algebra import GOALS, NUM_GOALS, VALUE_FUNCTIONS, And, Not, Or, Prim, goal_mask
-from goalgebra.env import PAPER_REWARDS, PickUpObjEnv, Rewards
-from goalgebra.exact import NUM_ACTIONS, ExactValues
-from goalgebra.values import compose, greedy_actions
+from goalgebra.core.algebra import GOALS, NUM_GOALS, VALUE_FUNCTIONS, And, Not, Or, Prim, goal_mask
+from goalgebra.core.env import NUM_ACTIONS, PAPER_REWARDS, PickUpObjEnv, Rewards
+from goalgebra.values.compose import compose, greedy_actions
+from goalgebra.values.exact import ExactValues
 from tests.conftest import expressions
 
 

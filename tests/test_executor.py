@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from goalgebra.executor import run_jobs
-from goalgebra.serial import PRESETS, trial_job
+from goalgebra.experiments.executor import run_jobs
+from goalgebra.experiments.serial import PRESETS, trial_job
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = dataclasses.replace(PRESETS["best"], trials=2, tasks=1)
@@ -77,7 +77,7 @@ def _running(pid: int) -> bool:
 
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc to see the worker")
 def test_pool_workers_end_when_their_parent_is_killed(tmp_path):
-    script = ("from goalgebra.executor import run_jobs\n"
+    script = ("from goalgebra.experiments.executor import run_jobs\n"
               "from tests.test_executor import sleep_after_writing_pid\n"
               f"list(run_jobs(sleep_after_writing_pid, [({str(tmp_path)!r},)], workers=1))\n")
     parent = subprocess.Popen([sys.executable, "-c", script], cwd=REPO)

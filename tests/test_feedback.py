@@ -2,11 +2,11 @@
 
 import pytest
 
-from goalgebra.exact import ExactValues
-from goalgebra.feedback import env_reward, logic_reward
-from goalgebra.finetune import FinetuneConfig, step_rewards
-from goalgebra.rollout import Episode, RoomBatch
-from goalgebra.values import ComposedPolicy
+from goalgebra.core.rollout import Episode, RoomBatch
+from goalgebra.translators.feedback import env_reward, logic_reward
+from goalgebra.translators.finetune import FinetuneConfig, step_rewards
+from goalgebra.values.compose import ComposedPolicy
+from goalgebra.values.exact import ExactValues
 
 TRUTH = "pickup_red and pickup_ball"
 

@@ -3,11 +3,17 @@
 import pytest
 import torch
 
-from goalgebra.algebra import truth_of
-from goalgebra.exact import ExactValues
-from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer, solved, train_step
-from goalgebra.rollout import Episode
-from goalgebra.seq2seq import Seq2SeqConfig, Seq2SeqTranslator
+from goalgebra.core.algebra import truth_of
+from goalgebra.core.rollout import Episode
+from goalgebra.translators.finetune import (
+    FinetuneConfig,
+    finetune,
+    make_optimizer,
+    solved,
+    train_step,
+)
+from goalgebra.translators.seq2seq import Seq2SeqConfig, Seq2SeqTranslator
+from goalgebra.values.exact import ExactValues
 from tests.conftest import MISSION, tiny_bert
 
 TRUTH = truth_of(MISSION)
@@ -52,7 +58,7 @@ def test_solved_by_equivalence_asks_for_the_goal_set_whatever_the_rollouts():
 def test_a_training_step_makes_the_rewarded_expression_likelier(tokenizer):
     import numpy as np
 
-    from goalgebra.rollout import RoomBatch
+    from goalgebra.core.rollout import RoomBatch
 
     tr = Seq2SeqTranslator(tiny_bert(tokenizer), tokenizer, Seq2SeqConfig())
     config = FinetuneConfig(samples=32, lr=1e-2, entropy_bonus=0.0, frozen="none")

@@ -5,7 +5,7 @@ import dataclasses
 
 import pytest
 
-from goalgebra.options import add_options, from_dict, overrides, setting, validate
+from goalgebra.options import add_options, from_dict, from_preset, overrides, setting, validate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,3 +54,45 @@ def test_options_override_only_the_fields_given():
     assert overrides(args, Example) == {"rate": 0.2, "flag": True, "prior": None,
                                         "names": ["x", "y"]}
     assert "(default: 7)" in parser.format_help()  # the preset's value, not the class's
+
+
+PRESETS = {"plain": Example(), "fast": Example(rate=0.9, count=1)}
+
+
+def test_a_preset_with_overrides_keeps_the_rest_and_checks_what_changes():
+    assert from_preset(PRESETS, "fast", count=4) == Example(rate=0.9, count=4)
+    assert from_preset(PRESETS, "plain") is PRESETS["plain"]
+    with pytest.raises(ValueError, match="'count' must be at least 1"):
+        from_preset(PRESETS, "fast", count=0)
+    with pytest.raises(ValueError, match="unknown preset 'slow'; choose from plain, fast"):
+        from_preset(PRESETS, "slow")
+
+
+def test_every_preset_of_every_stage_is_a_frozen_config():
+    from goalgebra.experiments.baseline import PRESETS as BASELINE
+    from goalgebra.experiments.reproduce import PRESETS as REPRODUCE
+    from goalgebra.experiments.serial import PRESETS as SERIAL
+    from goalgebra.values.dqn import PRESETS as DQN
+
+    for presets in (BASELINE, REPRODUCE, SERIAL, DQN):
+        for name, config in presets.items():
+            assert dataclasses.is_dataclass(config) and config.__dataclass_params__.frozen, name
+            with pytest.raises(dataclasses.FrozenInstanceError):
+                config.seed = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Nested:
+    inner: Example | None = setting(None, "an optional nested config")
+
+    def __post_init__(self):
+        validate(self)
+
+
+def test_a_union_of_a_config_and_none_checks_the_config():
+    assert from_dict(Nested, {"inner": None}, "x") == Nested()
+    assert from_dict(Nested, {"inner": {"count": 2}}, "x") == Nested(Example(count=2))
+    with pytest.raises(ValueError, match="'count' must be at least 1"):
+        from_dict(Nested, {"inner": {"count": 0}}, "x")
+    with pytest.raises(ValueError, match="'inner' must be a Example"):
+        Nested(inner=3)

@@ -7,7 +7,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from goalgebra.algebra import (
+from goalgebra.core.algebra import (
     CONJUNCTIONS,
     EXTENDED_FORMS,
     EXTENDED_TRAINING,
@@ -19,9 +19,17 @@ from goalgebra.algebra import (
     parse_mission,
     reading_sets,
 )
-from goalgebra.decoding import TranslatorError
-from goalgebra.phrase import BREAK, NOT, ROLES, SKIP, PhraseConfig, PhraseTranslator, read_roles
-from goalgebra.serial import accuracy
+from goalgebra.experiments.serial import accuracy
+from goalgebra.translators.decoding import TranslatorError
+from goalgebra.translators.phrase import (
+    BREAK,
+    NOT,
+    ROLES,
+    SKIP,
+    PhraseConfig,
+    PhraseTranslator,
+    read_roles,
+)
 
 R = {name.removeprefix("pickup_"): i for i, name in enumerate(ROLES)}
 
@@ -134,8 +142,8 @@ def test_a_mission_read_without_confidence_is_refused(encoder):
 def test_solved_can_ask_for_a_confident_reading(encoder):
     """With ``solved_confidence`` a task already read right is trained until 90% of sampled
     readings agree; the words it learns to skip carry to the next mission (0 steps)."""
-    from goalgebra.exact import ExactValues
-    from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer
+    from goalgebra.translators.finetune import FinetuneConfig, finetune, make_optimizer
+    from goalgebra.values.exact import ExactValues
 
     torch.manual_seed(0)
     tr = PhraseTranslator(*encoder, PhraseConfig())
@@ -155,8 +163,8 @@ def test_solved_can_ask_for_a_confident_reading(encoder):
 def test_fine_tuning_teaches_a_word_it_misread(encoder):
     """"except" starts closer to nothing than to "not": fine-tuning on one mission with logic
     feedback teaches it, and the lesson carries to a mission not trained on."""
-    from goalgebra.exact import ExactValues
-    from goalgebra.finetune import FinetuneConfig, finetune, make_optimizer
+    from goalgebra.translators.finetune import FinetuneConfig, finetune, make_optimizer
+    from goalgebra.values.exact import ExactValues
 
     torch.manual_seed(0)
     tr = PhraseTranslator(*encoder, PhraseConfig())
@@ -174,7 +182,7 @@ def test_fine_tuning_teaches_a_word_it_misread(encoder):
 
 
 def test_follow_reads_the_whole_language_and_refuses_what_it_cannot_read(encoder, tmp_path):
-    from goalgebra.translator import load_translator, save_translator
+    from goalgebra.translators.models import load_translator, save_translator
     from tests.conftest import cli, one_line_error
 
     folder = str(tmp_path / "phrase")

@@ -36,12 +36,12 @@ def test_plot_of_a_folder_whose_only_trial_is_torn_says_so(tmp_path):
 
 
 def test_plot_redraws_a_reproduce_folders_figures_and_report_from_its_files(tmp_path):
-    """The quick run kept in benchmarks/results, its figures, table and report deleted: plot
+    """A quick run's records (tests/data), its figures, table and report deleted: plot
     draws them again as reproduce did, and leaves the run's metadata as it was."""
     import shutil
     from pathlib import Path
 
-    kept = Path(__file__).parent.parent / "benchmarks" / "results" / "reproduce-quick"
+    kept = Path(__file__).parent / "data" / "reproduce-quick"
     run = tmp_path / "reproduce"
     shutil.copytree(kept, run, ignore=shutil.ignore_patterns("figures", "REPORT.md",
                                                              "table.csv"))
@@ -71,7 +71,7 @@ def test_fig4_of_a_run_in_pieces_leaves_the_tasks_without_trials_blank(tmp_path)
     numpy warning; the other 17 rows say 0 trials."""
     import warnings
 
-    from goalgebra.plots import plot_fig4
+    from goalgebra.experiments.plots import plot_fig4
 
     done = [{"design": "paper", "task": "pickup_red and pickup_box", "trial": t,
              "first_right": first, "protocol": protocol, "max_steps": 300}

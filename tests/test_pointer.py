@@ -3,9 +3,9 @@
 import pytest
 import torch
 
-from goalgebra.algebra import CONJUNCTIONS, PRIMITIVES, mission_of
-from goalgebra.decoding import GRAMMARS
-from goalgebra.pointer import PointerConfig, PointerTranslator
+from goalgebra.core.algebra import CONJUNCTIONS, PRIMITIVES, mission_of
+from goalgebra.translators.decoding import GRAMMARS
+from goalgebra.translators.pointer import PointerConfig, PointerTranslator
 
 
 def make(encoder, **kw):

@@ -25,3 +25,66 @@ def test_the_readme_says_when_the_main_jobs_time_was_measured():
     match = re.search(r"(\d+(?:\.\d+)?) minutes from a fresh clone[^.]*measured "
                       r"(\d{4}-\d{2}-\d{2})", text)
     assert match, "the README states the main job's measured time and its date"
+
+
+# --- the house: stages as subpackages, imports running one way ----------------------------------
+
+STAGES = {"options": 0, "storage": 0, "core": 1, "values": 2, "translators": 3,
+          "experiments": 4, "cli": 5, "__init__": 5}
+
+
+def _goalgebra_imports(path: Path):
+    """(module imported, line, whether the import sits inside a function) for each goalgebra
+    import of a source file."""
+    import ast
+
+    tree = ast.parse(path.read_text())
+    nested = {id(n) for f in ast.walk(tree) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
+              for n in ast.walk(f) if n is not f}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("goalgebra"):
+            names = [node.module] if node.module != "goalgebra" else \
+                [f"goalgebra.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names if a.name.startswith("goalgebra")]
+        else:
+            continue
+        for name in names:
+            yield name, node.lineno, id(node) in nested
+
+
+def _stage(module: str) -> int:
+    return STAGES[module.split(".")[1]] if module.count(".") else -1
+
+
+def test_each_stage_imports_only_the_stages_below_it():
+    wrong = []
+    for path in sorted((ROOT / "goalgebra").rglob("*.py")):
+        here = _stage(".".join(path.relative_to(ROOT).with_suffix("").parts))
+        for name, line, _ in _goalgebra_imports(path):
+            if name != "goalgebra" and _stage(name) > here:
+                wrong.append(f"{path.relative_to(ROOT)}:{line} imports {name}")
+    assert not wrong, wrong
+
+
+def test_no_goalgebra_import_hides_inside_a_function_outside_the_cli():
+    """Imports inside functions hide the dependencies between modules; only the CLI defers
+    them (each command loads only what it runs, for start-up time)."""
+    hidden = [f"{path.relative_to(ROOT)}:{line} {name}"
+              for path in sorted((ROOT / "goalgebra").rglob("*.py")) if path.name != "cli.py"
+              for name, line, inside in _goalgebra_imports(path) if inside]
+    assert not hidden, hidden
+
+
+def test_the_public_api_is_exported_without_importing_torch():
+    import subprocess
+    import sys
+
+    script = ("import sys, goalgebra\nassert 'torch' not in sys.modules\n"
+              "names = [goalgebra.parse, goalgebra.ComposedPolicy, goalgebra.ExactValues, "
+              "goalgebra.PickUpObjEnv, goalgebra.build_translator, goalgebra.load_translator]\n"
+              "print(sorted(goalgebra.__all__))")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "ComposedPolicy" in result.stdout

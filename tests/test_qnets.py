@@ -2,8 +2,8 @@
 
 import torch
 
-from goalgebra.env import PickUpObjEnv
-from goalgebra.qnets import egocentric
+from goalgebra.core.env import PickUpObjEnv
+from goalgebra.values.qnets import egocentric
 
 
 def test_egocentric_view_turns_with_the_agent():
@@ -36,11 +36,11 @@ def test_values_of_the_goals_present_match_every_goals_and_so_do_the_actions():
     """Given the goals present in each room, LearnedValues evaluates those goals only: their
     values are the full evaluation's, the rest are zeros, and the composed policy picks the
     same action in every room for every task (the full evaluation is the oracle)."""
-    from goalgebra.algebra import CONJUNCTIONS, EXTENDED, VALUE_FUNCTIONS, as_expr
-    from goalgebra.dqn import Learner
-    from goalgebra.qnets import LearnedValues, SharedQNetwork
-    from goalgebra.rollout import RoomBatch
-    from goalgebra.values import compose, greedy_actions
+    from goalgebra.core.algebra import CONJUNCTIONS, EXTENDED, VALUE_FUNCTIONS, as_expr
+    from goalgebra.core.rollout import RoomBatch
+    from goalgebra.values.compose import compose, greedy_actions
+    from goalgebra.values.dqn import Learner
+    from goalgebra.values.qnets import LearnedValues, SharedQNetwork
 
     torch.manual_seed(0)
     net = SharedQNetwork(11 ** 2, len(VALUE_FUNCTIONS), 64)

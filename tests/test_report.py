@@ -3,8 +3,13 @@
 import numpy as np
 import pytest
 
-from goalgebra.algebra import CONJUNCTIONS, kind_of
-from goalgebra.report import difficulty_by_type, difficulty_verdict, reduction, reduction_interval
+from goalgebra.core.algebra import CONJUNCTIONS, kind_of
+from goalgebra.experiments.report import (
+    difficulty_by_type,
+    difficulty_verdict,
+    reduction,
+    reduction_interval,
+)
 
 
 def test_reduction_and_its_interval_by_hand():

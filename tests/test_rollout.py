@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 
-from goalgebra.algebra import CONJUNCTIONS, EXTENDED, PRIMITIVES, goal_mask, to_text
-from goalgebra.exact import ExactValues
-from goalgebra.rollout import RoomBatch, evaluate
-from goalgebra.values import ComposedPolicy
+from goalgebra.core.algebra import CONJUNCTIONS, EXTENDED, PRIMITIVES, goal_mask, to_text
+from goalgebra.core.rollout import RoomBatch, evaluate
+from goalgebra.values.compose import ComposedPolicy
+from goalgebra.values.exact import ExactValues
 from tests.conftest import expressions
 
 EXACT = ExactValues()

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from goalgebra.decoding import GRAMMARS, TranslatorError, well_formed_next
-from goalgebra.seq2seq import Seq2SeqConfig, Seq2SeqTranslator
-from goalgebra.translator import build_translator
+from goalgebra.translators.decoding import GRAMMARS, TranslatorError, well_formed_next
+from goalgebra.translators.models import build_translator
+from goalgebra.translators.seq2seq import Seq2SeqConfig, Seq2SeqTranslator
 from tests.conftest import MISSION, tiny_bert
 
 RAW = Seq2SeqConfig(well_formed=False)  # every algebra token scored, as the paper decodes

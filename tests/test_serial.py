@@ -3,14 +3,12 @@
 import dataclasses
 import json
 
-import pytest
-
-from goalgebra.algebra import EXTENDED_FORMS, EXTENDED_WORDINGS, extended_evaluation
-from goalgebra.exact import ExactValues
-from goalgebra.finetune import FinetuneConfig
-from goalgebra.pointer import PointerConfig
-from goalgebra.seq2seq import Seq2SeqConfig
-from goalgebra.serial import CSV_COLUMNS, PRESETS, SerialConfig, load_trials, run_serial, summarize
+from goalgebra.experiments.records import CSV_COLUMNS, load_trials, summarize
+from goalgebra.experiments.serial import PRESETS, SerialConfig, run_serial
+from goalgebra.translators.finetune import FinetuneConfig
+from goalgebra.translators.pointer import PointerConfig
+from goalgebra.translators.seq2seq import Seq2SeqConfig
+from goalgebra.values.exact import ExactValues
 from tests.conftest import cli, one_line_error
 
 QUIET = {"log": lambda _: None}
@@ -55,7 +53,7 @@ def test_one_task_learned_with_the_best_preset_reads_every_mission(tmp_path):
     """The transfer experiment's headline in miniature: after the first task (5 steps, the
     check interval) the 18 missions, the other wordings and the synonym missions are all read
     right, so the second task costs 0 steps."""
-    from goalgebra.translator import load_translator
+    from goalgebra.translators.models import load_translator
 
     config = dataclasses.replace(PRESETS["best"], trials=1, tasks=2)
     record = run_serial(config, str(tmp_path), ExactValues(), save_models=True, **QUIET)[0]
@@ -72,50 +70,6 @@ def test_a_series_of_one_task_summarises_without_ratios(tmp_path):
     summary = summarize(run_serial(config, str(tmp_path), ExactValues(), **QUIET))
     assert summary["task2_reduction"] is None and summary["solved_at_zero_after_third"] is None
     assert len(summary["zero_shot_mean"]) == 2
-
-
-def record(trial, steps):
-    n = len(steps)
-    return {"trial": trial, "order": ["pickup_red and pickup_ball"] * n, "steps": steps,
-            "solved": [s < 200 for s in steps], "zero_shot": [[False] * 18] + [[True] * 18] * n}
-
-
-def test_summary_of_synthetic_trials_is_computed_from_the_right_positions():
-    records = [record(0, [10, 2, 0, 0, 0]), record(1, [30, 0, 0, 0, 3])]
-    records[1]["zero_shot"][-1] = [True] * 17 + [False]  # trial 1 forgets one at the end
-    s = summarize(records)
-    assert s["trials"] == 2 and s["mean_steps_per_task"] == [20.0, 1.0, 0.0, 0.0, 1.5]
-    assert s["total_steps_median"] == (12 + 33) / 2
-    assert s["task2_reduction"] == pytest.approx(1 - 1 / 20)
-    assert s["last_reduction"] == pytest.approx(1 - 1.5 / 20)
-    assert s["solved_at_zero_after_third"] == pytest.approx(3 / 4)  # positions 4 and 5
-    assert s["unsolved"] == 0 and s["zero_shot_dips_per_trial"] == [0, 1]
-    assert s["zero_shot_final"] == [1.0, round(17 / 18, 3)]
-    assert s["zero_shot_mean"] == [0.0, 1.0, 1.0, 1.0, 1.0, round((1 + 17 / 18) / 2, 3)]
-
-
-def test_reductions_are_undefined_when_the_first_task_takes_no_step():
-    s = summarize([record(0, [0, 0, 0, 0]), record(1, [0, 2, 0, 0])])
-    assert s["task2_reduction"] is None and s["last_reduction"] is None  # JSON has no NaN
-    json.dumps(s, allow_nan=False)
-    assert s["solved_at_zero_after_third"] == 1.0  # position 4 only, both trials
-    assert s["other_wordings_mean"] is None and s["extended_final_by_form"] is None
-
-
-def test_summary_averages_the_other_missions_and_splits_the_extended_set():
-    rows = extended_evaluation()
-    read = [form != "two phrases" for form, *_ in rows]  # every form right but one
-    records = [record(t, [steps, 0]) for t, steps in enumerate([5, 5, 6, 5])]
-    for r in records:
-        r["synonyms"] = [[False] * 14, [True] * 14, [True] * 7 + [False] * 7]
-        r["other_wordings"] = [[False] * 54, [True] * 54, [True] * 54]
-        r["extended_held_out"] = [[False] * 144, read, read]
-    s = summarize(records)
-    assert s["mean_steps_per_task"] == [5.2, 0.0]  # 5.25, to one decimal
-    assert s["synonyms_mean"] == [0.0, 1.0, 0.5] and s["other_wordings_mean"] == [0.0, 1.0, 1.0]
-    assert s["extended_held_out_mean"] == [0.0, round(120 / 144, 3), round(120 / 144, 3)]
-    assert s["extended_final_by_form"] == {f: float(f != "two phrases") for f in EXTENDED_FORMS}
-    assert s["extended_final_by_wording"] == {w: round(40 / 48, 3) for w in EXTENDED_WORDINGS}
 
 
 def test_serial_refuses_a_folder_of_another_configuration_and_bad_options(tmp_path):

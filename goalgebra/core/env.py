@@ -1,0 +1,296 @@
+"""BabyAI's PickUpObj room, for any task of the Boolean algebra."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
+from minigrid.core.world_object import Ball, Box, Key
+from minigrid.envs.babyai.core.roomgrid_level import RejectSampling, RoomGridLevel
+
+from goalgebra.core.algebra import (
+    CONJUNCTIONS,
+    GOALS,
+    NUM_GOALS,
+    Expr,
+    as_expr,
+    canonical,
+    describe,
+    goal_indices,
+    goal_mask,
+    satisfiable,
+)
+
+
+@dataclass(frozen=True)
+class Rewards:
+    """The paper's rewards (one source of truth). ``success`` for picking up an object the
+    task accepts, ``failure`` for any other object (r_MIN), ``step`` for every other step.
+    ``rbar_min`` is the goal-oriented penalty for ending at a goal other than the one aimed at;
+    the paper uses -0.1, theory asks for at most (r_MIN - r_MAX) x diameter."""
+
+    success: float = 2.0
+    failure: float = -0.1
+    step: float = -0.1
+    rbar_min: float = -0.1
+    gamma: float = 1.0
+
+
+PAPER_REWARDS = Rewards()
+MAX_STEPS = 50
+DISTRACTORS = 1  # the paper's main setting (it also runs 4)
+ROOM_SIZE = 7  # BabyAI's PickupDist; walls included
+NUM_ACTIONS = 7  # minigrid's actions; the DQN's last layer has one output each
+LEFT, RIGHT, FORWARD, PICKUP = 0, 1, 2, 3
+NO_GOAL = -1  # info["goal"] while nothing has been picked up
+OBS_TYPES = ("symbolic", "rgb")
+RGB_TILE = 12  # 7 cells x 12 px = the paper's 84 x 84 image for the default room
+AGENT_CODE = OBJECT_TO_IDX["agent"]
+
+
+class SealedBox(Box):
+    """A box that stays closed: toggling it does nothing.
+
+    minigrid replaces a toggled box by its contents (here: nothing), which would let the agent
+    delete goals, including the target. Layouts are drawn so that every object is reachable
+    without moving another (as BabyAI's levels check), so removing boxes is never needed, and
+    with sealed boxes the room is static until the episode ends."""
+
+    def __init__(self, color: str):
+        super().__init__(color)
+
+    def toggle(self, env, pos) -> bool:
+        return False
+
+
+OBJECT_CLASSES = {"box": SealedBox, "ball": Ball, "key": Key}
+
+
+@lru_cache(maxsize=16)
+def _empty_room(width: int, height: int) -> np.ndarray:
+    room = np.zeros((width, height, 3), dtype=np.uint8)
+    room[..., 0] = OBJECT_TO_IDX["empty"]
+    room[[0, -1], :] = room[:, [0, -1]] = (OBJECT_TO_IDX["wall"], COLOR_TO_IDX["grey"], 0)
+    return room
+
+
+def goal_of_object(obj) -> int:
+    return GOALS.index((obj.color, obj.type))
+
+
+def _goal_of_cell() -> np.ndarray:
+    table = np.full((256, 256), NO_GOAL, dtype=np.int64)
+    for g, (color, type_) in enumerate(GOALS):
+        table[OBJECT_TO_IDX[type_], COLOR_TO_IDX[color]] = g
+    return table
+
+
+GOAL_OF_CELL = _goal_of_cell()
+"""Goal index of a cell of the symbolic encoding, ``GOAL_OF_CELL[object code, colour code]``;
+NO_GOAL where the cell holds no object (empty, wall, agent)."""
+
+
+class PickUpObjEnv(RoomGridLevel):
+    """
+    ## Description
+
+    BabyAI's PickUpObj room: one room with a target and ``num_distractors`` other objects, each
+    of the 18 kinds (3 types x 6 colours) drawn uniformly. The target is drawn from the kinds
+    the task accepts, so the room can be generated for any Boolean task, e.g.
+    ``pickup_ball and not pickup_red``. Layouts in which an object cannot be reached without
+    moving another are rejected and redrawn, as BabyAI does (``check_objs_reachable``).
+
+    ## Mission Space
+
+    BabyAI's wording, e.g. "pick up the red ball" ("a red ball" when another object in the room
+    matches), and for extended tasks "pick up a ball that is not red", "pick up a red or blue
+    key". The task's expression is ``env.task``; ``info["task"]`` has its canonical text.
+
+    ## Action Space
+
+    minigrid's 7 actions: 0 left, 1 right, 2 forward, 3 pickup, 4 drop, 5 toggle, 6 done.
+    Drop, done, and toggle do nothing here (boxes are sealed: see ``SealedBox``).
+
+    ## Observation
+
+    ``obs_type="symbolic"`` (default): the whole room as minigrid's grid encoding,
+    ``uint8 [width, height, 3]`` of (object, colour, state), with the agent's cell written as
+    (10, 0, direction) as ``FullyObsWrapper`` does. ``obs_type="rgb"``: the whole room rendered
+    at 12 px per cell, ``uint8 [84, 84, 3]`` for the default 7 x 7 room (the paper's input).
+
+    ## Rewards
+
+    The paper's: +2 for picking up an object the task accepts, -0.1 for any other pickup and for
+    every other step (``Rewards``).
+
+    ## Termination
+
+    Any pickup ends the episode; ``info["goal"]`` is the goal index of the object picked
+    (``GOALS[goal]`` is its (colour, type); -1 before any pickup) and ``info["success"]``
+    whether the task accepts it.
+    Truncated after ``max_steps`` (50) steps.
+
+    ## Registered Configurations
+
+    - ``goalgebra/PickUpObj-v0``: 1 distractor, symbolic observation
+    - ``goalgebra/PickUpObj-4Dist-v0``: 4 distractors, symbolic observation
+    - ``goalgebra/PickUpObjRGB-v0``: 1 distractor, 84 x 84 RGB observation
+    - ``goalgebra/PickUpObjRGB-4Dist-v0``: 4 distractors, 84 x 84 RGB observation
+
+    Without a task, each episode's task is one of the paper's 18 conjunctions, drawn uniformly;
+    ``reset(options={"task": ...})`` sets the task from that episode on.
+    """
+
+    def __init__(
+        self,
+        task: str | Expr | None = None,
+        num_distractors: int = DISTRACTORS,
+        room_size: int = ROOM_SIZE,
+        max_steps: int = MAX_STEPS,
+        obs_type: str = "symbolic",
+        rewards: Rewards = PAPER_REWARDS,
+        render_mode: str | None = None,
+    ):
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"obs_type must be one of {OBS_TYPES}, not {obs_type!r}")
+        if room_size < 4:
+            raise ValueError(f"room_size must be at least 4, not {room_size}")
+        if not 0 <= num_distractors < (room_size - 2) ** 2 // 3:
+            raise ValueError(f"{num_distractors} distractors do not fit a room of size "
+                             f"{room_size}")
+        self._fixed_task = None if task is None else satisfiable(task)
+        self.task: Expr | None = self._fixed_task
+        self.num_distractors = num_distractors
+        self.obs_type = obs_type
+        self.rewards = rewards
+        super().__init__(num_rows=1, num_cols=1, room_size=room_size, max_steps=max_steps,
+                         render_mode=render_mode, highlight=False, tile_size=32)
+        if obs_type == "symbolic":
+            shape = (self.width, self.height, 3)
+        else:
+            shape = (self.height * RGB_TILE, self.width * RGB_TILE, 3)
+        self.observation_space = gym.spaces.Box(0, 255, shape, dtype=np.uint8)
+
+    # --- generation -----------------------------------------------------------------------
+
+    def _gen_grid(self, width: int, height: int) -> None:
+        # RoomGridLevel's loop prints every rejection; this one redraws quietly.
+        while True:
+            try:
+                super(RoomGridLevel, self)._gen_grid(width, height)
+                self.gen_mission()
+                break
+            except RejectSampling:
+                continue
+
+    def gen_mission(self) -> None:
+        self.task = self._fixed_task
+        if self.task is None:
+            self.task = as_expr(CONJUNCTIONS[self._rand_int(0, len(CONJUNCTIONS))])
+        accepted = goal_indices(self.task)
+        kinds = [accepted[self._rand_int(0, len(accepted))]]
+        kinds += [self._rand_int(0, NUM_GOALS) for _ in range(self.num_distractors)]
+        # As BabyAI's PickupDist: objects first (not next to the room's centre), then the agent,
+        # never right in front of an object.
+        for k in kinds:
+            color, type_ = GOALS[k]
+            self.place_in_room(0, 0, OBJECT_CLASSES[type_](color))
+        self.place_agent(0, 0)
+        self._static = self._encode_room()  # the room is static: encode it once
+        if not self.objects_reachable():
+            raise RejectSampling("an object cannot be reached without moving another")
+        self.room_goals = tuple(kinds)  # the target first
+        self.mission = describe(self.task, self.room_goals)
+        self._accepted = goal_mask(self.task)
+        self._task_text = canonical(self.task)
+        self._present = np.zeros(NUM_GOALS, dtype=bool)
+        self._present[kinds] = True
+
+    def _encode_room(self) -> np.ndarray:
+        """``grid.encode()`` of the room, from its few objects rather than cell by cell."""
+        room = _empty_room(self.width, self.height).copy()
+        for obj in self.room_grid[0][0].objs:
+            room[obj.cur_pos[0], obj.cur_pos[1]] = obj.encode()
+        return room
+
+    def objects_reachable(self) -> bool:
+        """BabyAI's ``check_objs_reachable`` on the encoded room: every object borders a cell
+        that the agent can walk to without moving anything. A flood fill over the cells as the
+        bits of one integer (cell x, y is bit x * height + y; the room's walls border it, so a
+        shift never wraps onto a walkable cell)."""
+        codes = self._static[..., 0]
+        h = codes.shape[1]
+
+        def bits(mask: np.ndarray) -> int:
+            return int.from_bytes(np.packbits(mask.ravel(), bitorder="little").tobytes(), "little")
+
+        def around(cells: int) -> int:
+            return cells << 1 | cells >> 1 | cells << h | cells >> h
+
+        walkable = bits(codes == OBJECT_TO_IDX["empty"])
+        x, y = self.agent_pos
+        reached = (1 << int(x * h + y)) & walkable
+        while True:
+            grown = (reached | around(reached)) & walkable
+            if grown == reached:
+                break
+            reached = grown
+        is_object = GOAL_OF_CELL[codes, self._static[..., 1]] != NO_GOAL
+        return all(around(1 << int(i)) & reached for i in np.flatnonzero(is_object))
+
+    # --- gymnasium API --------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options and "task" in options:
+            self._fixed_task = satisfiable(options["task"])
+        obs, _ = super(RoomGridLevel, self).reset(seed=seed)
+        return obs, self._info(NO_GOAL)
+
+    def step(self, action: int):
+        fwd = self.grid.get(*self.front_pos)
+        picked = fwd if action == self.actions.pickup and fwd is not None and fwd.can_pickup() \
+            else None
+        if picked is not None:  # the room is static but for the cell picked from
+            x, y = self.front_pos
+            self._static[x, y] = (OBJECT_TO_IDX["empty"], 0, 0)
+        obs, _, _, truncated, _ = super(RoomGridLevel, self).step(action)
+        goal = NO_GOAL if picked is None else goal_of_object(picked)
+        if goal == NO_GOAL:
+            reward = self.rewards.step
+        elif self._accepted >> goal & 1:
+            reward = self.rewards.success
+        else:
+            reward = self.rewards.failure
+        terminated = goal != NO_GOAL
+        return obs, reward, terminated, truncated and not terminated, self._info(goal)
+
+    def _info(self, goal: int) -> dict[str, Any]:
+        return {"mission": self.mission, "task": self._task_text, "goal": goal,
+                "success": goal != NO_GOAL and bool(self._accepted >> goal & 1),
+                "goals_present": self._present.copy()}
+
+    def gen_obs(self) -> np.ndarray:
+        if self.obs_type == "rgb":
+            return self.get_frame(highlight=False, tile_size=RGB_TILE)
+        obs = self._static.copy()
+        x, y = self.agent_pos
+        obs[x, y] = (AGENT_CODE, COLOR_TO_IDX["red"], self.agent_dir)
+        return obs
+
+
+_REGISTERED = {
+    "goalgebra/PickUpObj-v0": {"num_distractors": 1},
+    "goalgebra/PickUpObj-4Dist-v0": {"num_distractors": 4},
+    "goalgebra/PickUpObjRGB-v0": {"num_distractors": 1, "obs_type": "rgb"},
+    "goalgebra/PickUpObjRGB-4Dist-v0": {"num_distractors": 4, "obs_type": "rgb"},
+}
+
+
+def register_envs() -> None:
+    for env_id, kwargs in _REGISTERED.items():
+        if env_id not in gym.registry:
+            gym.register(env_id, entry_point="goalgebra.core.env:PickUpObjEnv", kwargs=kwargs)

@@ -1,0 +1,456 @@
+"""The paper's experiments end to end: ``goalgebra reproduce``.
+
+    value functions (train-values, or a finished run found in OUT/values)
+      -> the grid: translator {pretrained, random} x feedback {env, logic} x distractors
+         {1, 4}, for the best design and the paper-faithful control, tasks learned in series
+      -> translation difficulty (each task learned alone, Fig. 4)
+      -> the non-compositional baseline (Fig. 3f), when the preset runs it
+      -> figures, the headline table, OUT/REPORT.md
+
+Every trial is an independent job (``executor``: both cores by default) appended to
+its setting's folder as it finishes, so an interrupted run resumes where it stopped and never
+counts a trial twice. Two presets: ``quick`` (the README's first command: the paper's effects
+with fewer trials, about 25 minutes on the 2-core CPU) and ``paper`` (everything, 10
+trials, hours).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import subprocess
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from dataclasses import dataclass
+
+import numpy as np
+
+from goalgebra import storage
+from goalgebra.core.algebra import CONJUNCTIONS, mission_of
+from goalgebra.core.rollout import RoomBatch
+from goalgebra.experiments.baseline import BaselineConfig, todo
+from goalgebra.experiments.baseline import trial_job as baseline_trial
+from goalgebra.experiments.executor import run_jobs
+from goalgebra.experiments.plots import write_figures
+from goalgebra.experiments.records import SETTING_FILE, add_trial, load_trials
+from goalgebra.experiments.report import write_report
+from goalgebra.experiments.serial import PRESETS as SERIAL
+from goalgebra.experiments.serial import SerialConfig, check_config, trial_job
+from goalgebra.options import from_dict, setting, validate
+from goalgebra.translators.finetune import FinetuneConfig, make_optimizer, solved, train_step
+from goalgebra.translators.models import (
+    DEFAULT_TRANSLATOR,
+    TranslatorConfig,
+    build_translator,
+    load_translator,
+    save_translator,
+)
+from goalgebra.values.dqn import make_config
+from goalgebra.values.dqn_run import load_run, train
+from goalgebra.values.exact import ExactValues
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    preset: str = setting("quick", "settings preset", choices=("quick", "paper"))
+    trials: int = setting(3, "trials per setting of the best design", minimum=1)
+    control_trials: int = setting(2, "trials per setting of the paper-faithful control",
+                                  minimum=0)
+    inits: tuple = setting(("pretrained", "random"), "translator initialisations")
+    feedbacks: tuple = setting(("logic", "env"), "feedbacks")
+    distractors: tuple = setting((1,), "distractors per room (4 needs its own value functions)")
+    control_tasks: int = setting(5, "tasks in series for the control (18: all)", minimum=1)
+    control_max_steps: int = setting(60, "the control's step cap per task", minimum=1)
+    control_check_every: int = setting(20, "the control's steps between checks", minimum=1)
+    values: str = setting("learned", "env feedback on learned value functions (as the paper) "
+                                     "or exact ones", choices=("learned", "exact"))
+    value_steps: int = setting(300_000, "train-values env steps at most", minimum=1)
+    difficulty_trials: int = setting(1, "Fig. 4: trials per task learned alone", minimum=0)
+    difficulty_max_steps: int = setting(60, "Fig. 4: steps per task at most", minimum=1)
+    baseline_trials: int = setting(1, "Fig. 3f: trials of the non-compositional baseline",
+                                   minimum=0)
+    baseline_tasks: int = setting(4, "Fig. 3f: tasks in series for the baseline", minimum=1)
+    baseline_max_steps: int = setting(4_000, "Fig. 3f: the baseline's step cap per task (the "
+                                             "paper's: 20,000)", minimum=1)
+    extended_trials: int = setting(1, "trials of the phrase translator on the whole language "
+                                      "(18 conjunctions, then 6 extended missions; logic "
+                                      "feedback)", minimum=0)
+    seed: int = setting(0, "random seed", minimum=0)
+
+    def __post_init__(self):
+        validate(self)
+
+
+PRESETS: dict[str, ReproduceConfig] = {
+    "quick": ReproduceConfig(),
+    "paper": ReproduceConfig(preset="paper", trials=10, control_trials=10,
+                             distractors=(1, 4), control_tasks=18, control_max_steps=300,
+                             control_check_every=100, difficulty_trials=10,
+                             difficulty_max_steps=300, baseline_trials=10, baseline_tasks=18,
+                             baseline_max_steps=20_000, extended_trials=5),
+}
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One cell of the grid: its folder name, what its trials run, with which values."""
+
+    name: str
+    design: str  # "best", "control" or "extended"; saved in the folder's setting.json
+    config: SerialConfig
+    values: str  # "exact", or "d{N}": the learned values of N distractors
+
+
+def grid(config: ReproduceConfig) -> list[Setting]:
+    """The grid's settings: the best design and (shortened in ``quick``) the paper's control,
+    for every initialisation, feedback and number of distractors."""
+    out = []
+    control = SERIAL["paper"]
+    control = dataclasses.replace(control, finetune=dataclasses.replace(
+        control.finetune, max_steps=config.control_max_steps,
+        check_every=config.control_check_every), tasks=config.control_tasks)
+    for design, base, trials in (("best", SERIAL["best"], config.trials),
+                                 ("control", control, config.control_trials)):
+        if trials == 0:
+            continue
+        for d in config.distractors:
+            for feedback in config.feedbacks:
+                for init in config.inits:
+                    serial = dataclasses.replace(
+                        base, trials=trials, seed=config.seed,
+                        translator=dataclasses.replace(base.translator, init=init),
+                        finetune=dataclasses.replace(base.finetune, feedback=feedback,
+                                                     num_distractors=d))
+                    values = "exact" if feedback == "logic" or config.values == "exact" \
+                        else f"d{d}"
+                    out.append(Setting(f"{design}-{init}-{feedback}-d{d}", design, serial,
+                                       values))
+    if config.extended_trials:
+        out.append(Setting("extended-pretrained-logic-d1", "extended", dataclasses.replace(
+            SERIAL["extended"], trials=config.extended_trials, seed=config.seed), "exact"))
+    return out
+
+
+# --- value functions ---------------------------------------------------------------------------
+
+
+def values_needed(settings: list[Setting], out: str) -> list[str]:
+    """The learned values ("d1", "d4") that some setting's unfinished trials read: a run
+    whose env-feedback trials are all done (one resumed on a fresh machine from its records)
+    need not train them again."""
+    def left(s: Setting) -> bool:  # the same test as _grid_jobs': an index not yet done
+        done = {r["trial"] for r in load_trials(os.path.join(out, "serial", s.name))}
+        return not done.issuperset(range(s.config.trials))
+    return sorted({s.values for s in settings if s.values != "exact" and left(s)})
+
+
+def ensure_values(out: str, distractors: int, config: ReproduceConfig,
+                  log: Callable[[str], None]) -> str:
+    """The folder of a finished train-values run for ``distractors``: reused if finished,
+    resumed if started, else trained (default preset, seed ``config.seed``)."""
+
+    folder = os.path.join(out, "values", f"d{distractors}-s{config.seed}")
+    if storage.has_version(folder) and load_run(folder).meta["finished"]:
+        log(f"values: reusing the finished run in {folder}")
+        return folder
+    log(f"values: training {distractors}-distractor value functions in {folder}")
+    start = time.perf_counter()
+    train(make_config(num_distractors=distractors, seed=config.seed,
+                      max_steps=config.value_steps), folder,
+          resume=storage.has_version(folder), progress=False, log=log)
+    log(f"values: done in {time.perf_counter() - start:.0f} s")
+    return folder
+
+
+# --- translation difficulty (Fig. 4) -------------------------------------------------------------
+
+
+def difficulty_job(translator: TranslatorConfig, tune: FinetuneConfig, task: str, trial: int,
+                   check_every: int, seed: int) -> dict:
+    """A fresh translator learns one task alone (logic feedback). Records the first step at
+    which its greedy translation is right (checked every step: a unit that discriminates) and
+    the step at which the protocol would call it solved (greedy right at a check, every
+    ``check_every`` steps)."""
+    import torch
+
+
+    k = CONJUNCTIONS.index(task)
+    torch.manual_seed(seed * 100_000 + k * 100 + trial)
+    tr = build_translator(translator)
+    optimizer = make_optimizer(tr, tune)
+    rng = np.random.default_rng(seed * 100_000 + k * 100 + trial)
+    gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
+    mission, values, rooms = mission_of(task), ExactValues(), RoomBatch(1)
+    first_right = protocol = None
+    for step in range(tune.max_steps + 1):
+        right = solved(tr, mission, task, values, rooms, tune, seed=step)[0]
+        if right and first_right is None:
+            first_right = step
+        if right and step % check_every == 0:
+            protocol = step
+            break
+        if step < tune.max_steps:
+            train_step(tr, optimizer, mission, task, values, tune, rng, gen, rooms)
+    return {"task": task, "trial": trial, "first_right": first_right, "protocol": protocol,
+            "max_steps": tune.max_steps, "check_every": check_every, "seed": seed}
+
+
+def difficulty_jobs(config: ReproduceConfig) -> list[tuple[str, tuple]]:
+    """(design, job arguments) of every task learned alone, for both designs."""
+    jobs = []
+    for design in ("best", "paper"):
+        base = SERIAL[design]
+        check = base.finetune.check_every if design == "best" else config.control_check_every
+        tune = dataclasses.replace(base.finetune, feedback="logic", solved_by="equivalence",
+                                   check_episodes=0, max_steps=config.difficulty_max_steps)
+        for task in CONJUNCTIONS:
+            for t in range(config.difficulty_trials):
+                jobs.append((design, (base.translator, tune, task, t, check, config.seed)))
+    return jobs
+
+
+# --- the run ------------------------------------------------------------------------------------
+
+
+def metadata(config: ReproduceConfig) -> dict:
+    import torch
+    import transformers
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                cwd=os.path.dirname(__file__), timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    from importlib.metadata import version
+
+    return {"preset": dataclasses.asdict(config), "goalgebra": version("goalgebra"),
+            "git_commit": commit or None, "python": platform.python_version(),
+            "torch": torch.__version__, "transformers": transformers.__version__,
+            "machine": platform.platform(), "cpus": os.cpu_count(),
+            "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+
+# Rough seconds a job takes on one core of the 2-core CPU, from the runs in RESULTS: a baseline
+# training step ~17 ms; a step of the paper's control with env feedback (50 rollouts per
+# distinct expression sampled) ~0.3 s pretrained and ~0.47 s at random init (0.33-0.61 with
+# 1 distractor, 0.39-0.78 with 4), whose expressions are wrong for longer and so roll out ~2x
+# the env steps (~1,200 a step against ~500); with logic feedback ~0.17 s (no rollouts; 0.1
+# under-ran a time limit; 0.16-0.26 measured at either init, 1 or 4 distractors, on fewer
+# steps than the cap's, so a trial ran 386-1,208 s against its 918 s estimate); a task of
+# the best design ~0.1 s and ~0.05 s. They order the jobs (the longest first) and weigh the
+# time-left estimate, whose jobs differ in length by 10,000 times (a baseline trial ~1.6
+# hours, a best-design trial ~1 s).
+BASELINE_STEP_S = 0.017
+CONTROL_STEP_S = {("env", "pretrained"): 0.3, ("env", "random"): 0.47,
+                  ("logic", "pretrained"): 0.17, ("logic", "random"): 0.17}
+BEST_TASK_S = {"env": 0.1, "logic": 0.05}
+# Under a time limit a job starts only while 1.75x its estimated cost fits in the time left:
+# the same setting's control trials vary by up to 1.8x in wall time (0.21-0.44 s a step,
+# pretrained, env, 1 distractor), so 1.25 let a piece overrun.
+COST_MARGIN = 1.75
+
+
+def fits(elapsed: float, cost: float, time_limit: float | None) -> bool:
+    """Whether a job of estimated ``cost`` seconds, started ``elapsed`` seconds into the run,
+    should end before ``time_limit`` (None: no limit)."""
+    return time_limit is None or elapsed + COST_MARGIN * cost <= time_limit
+
+
+def control_trial_cost(tasks: int, max_steps: int, feedback: str, init: str) -> float:
+    """Estimated seconds of one trial of the paper's control at its step cap on every task:
+    the worst case, which is also the common one (most tasks end at the cap)."""
+    return tasks * max_steps * CONTROL_STEP_S[feedback, init]
+
+
+class Progress:
+    """One line per finished job, with what is left and the time it needs: the time so far
+    per second of the finished jobs' estimated cost (high while long jobs are still running,
+    since their part done is not counted)."""
+
+    def __init__(self, costs: list[float], log: Callable[[str], None]):
+        self.costs, self.total, self.done, self.done_cost = costs, sum(costs), 0, 0.0
+        self.log, self.start = log, time.perf_counter()
+
+    def __call__(self, k: int, what: str) -> None:
+        self.done += 1
+        self.done_cost += self.costs[k]
+        elapsed = time.perf_counter() - self.start
+        left = elapsed * (self.total - self.done_cost) / max(self.done_cost, 1e-9)
+        self.log(f"[{self.done}/{len(self.costs)}] {what}; about {spoken(left)} left")
+
+
+def spoken(seconds: float) -> str:
+    """``"42 min"``, or hours from 100 minutes on."""
+    return f"{seconds / 60:.0f} min" if seconds < 6000 else f"{seconds / 3600:.1f} h"
+
+
+def reproduce(config: ReproduceConfig, out: str, executor: str = "process", workers: int = 2,
+              address: str | None = None, log: Callable[[str], None] = print,
+              translator_home: str | None = None, time_limit: float | None = None) -> str:
+    """Run (or resume) everything in ``out``; returns the path of the report. The best
+    pretrained translator is left in ``translator_home`` (default: where ``follow`` looks).
+    ``time_limit`` (seconds from the start, values training included): no job starts that
+    would not end before it (by its estimated cost), so that a run under a wall-clock limit
+    (a cluster's, a lent machine's) stops with nothing half done; the figures and the report
+    are then drawn from what is finished, and the same call goes on."""
+    start = time.perf_counter()
+    with storage.locked(out), ExitStack() as locks:
+        meta = metadata(config)  # once: its "started" is this run's start
+        storage.write_json(os.path.join(out, "metadata.json"), meta)
+        settings = grid(config)
+        values = {name: ensure_values(out, int(name[1:]), config, log)
+                  for name in values_needed(settings, out)}
+        values["exact"] = "exact"
+        jobs = _grid_jobs(settings, values, out, locks, log is print) \
+            + _difficulty_jobs(config, out) + _baseline_jobs(config, out, locks, log is print)
+        jobs.sort(key=lambda job: job.cost, reverse=True)  # the longest first: no idle tail
+        log(f"{len(jobs)} jobs to run: " + ", ".join(
+            f"{sum(j.kind == k for j in jobs)} {k}" for k in ("serial", "baseline",
+                                                            "difficulty")))
+        progress = Progress([j.cost for j in jobs], log)
+        left_out: list[Job] = []
+
+        def admit(k: int) -> bool:
+            if fits(time.perf_counter() - start, jobs[k].cost, time_limit):
+                return True
+            left_out.append(jobs[k])
+            return False
+        for k, result in run_jobs(run_job, [(j.kind, j.args) for j in jobs], executor,
+                                  workers, address, admit):
+            progress(k, jobs[k].done(result))
+        if left_out:
+            log(f"time limit: {len(left_out)} jobs not started (about "
+                f"{spoken(sum(j.cost for j in left_out))} of one core's work); the same "
+                "command goes on with them")
+        _leave_translator(out, translator_home)
+        now = time.strftime("%Y-%m-%d %H:%M:%S")
+        storage.write_json(os.path.join(out, "metadata.json"),
+                           {**meta, **({"stopped": now, "jobs_left": len(left_out)} if left_out
+                                       else {"finished": now})})
+        return write_outputs(out)
+
+
+def write_outputs(out: str) -> str:
+    """The figures, the headline table and REPORT.md of a reproduce folder, drawn from its
+    files alone (``reproduce`` at its end; ``goalgebra plot`` after a change to how they are
+    drawn, leaving the run's metadata as it was). Returns the report's path."""
+
+    path = os.path.join(out, "metadata.json")
+    config = from_dict(ReproduceConfig, storage.read_json(path).get("preset"),
+                       f"{path}'s preset")
+    return write_report(out, grid(config), write_figures(out), config)
+
+
+@dataclass
+class Job:
+    """One independent job of the run, and how to file its result."""
+
+    kind: str  # serial | difficulty | baseline
+    args: tuple
+    cost: float  # rough seconds on one core (above), to start the longest first
+    done: Callable[[dict], str]  # files the result, returns a progress line
+
+
+def run_job(kind: str, args: tuple) -> dict:
+    """The job function every executor runs (it must be importable by worker processes)."""
+    if kind == "serial":
+        return trial_job(*args)
+    if kind == "difficulty":
+        return difficulty_job(*args)
+
+    return baseline_trial(*args)
+
+
+def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack,
+               verbose: bool) -> list[Job]:
+    jobs = []
+    for s in settings:
+        folder = os.path.join(out, "serial", s.name)
+        locks.enter_context(storage.locked(folder))
+        check_config(s.config, folder)
+        storage.write_json(os.path.join(folder, "config.json"), dataclasses.asdict(s.config))
+        storage.write_json(os.path.join(folder, SETTING_FILE), {"design": s.design})
+        done = {r["trial"] for r in load_trials(folder)}
+        save_first = s.name.startswith(("best-pretrained-logic", "extended"))  # for follow
+        tune = s.config.finetune
+        cost = (control_trial_cost(s.config.tasks, tune.max_steps, tune.feedback,
+                                   s.config.translator.init)
+                if s.design == "control" else s.config.tasks * BEST_TASK_S[tune.feedback])
+        for i in range(s.config.trials):
+            if i in done:
+                continue
+            save = os.path.join(folder, f"trial-{i}") if save_first and i == 0 else None
+
+            def filed(record, folder=folder, name=s.name, i=i):
+                add_trial(folder, record)
+                return f"{name} trial {i}: steps {record['steps']}"
+            args = (s.config, i, values[s.values], save, s.name if verbose else None)
+            jobs.append(Job("serial", args, cost, filed))
+    return jobs
+
+
+def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
+    if not config.difficulty_trials:
+        return []
+    path = os.path.join(out, "difficulty.jsonl")
+    wanted = {(design, args[2], args[3]): (args[1].max_steps, args[4], args[5])
+              for design, args in difficulty_jobs(config)}
+    done = set()
+    for r in storage.read_jsonl(path):  # refuse to mix runs of other settings (as serial's)
+        key = (r["design"], r["task"], r["trial"])
+        if key in wanted and (r["max_steps"], r["check_every"], r.get("seed", config.seed)) \
+                != wanted[key]:
+            raise ValueError(f"{path} holds translation-difficulty runs of other settings "
+                             f"(at most {r['max_steps']} steps, checked every "
+                             f"{r['check_every']}); choose another --out")
+        done.add(key)
+    jobs = []
+    for design, args in difficulty_jobs(config):
+        if (design, args[2], args[3]) in done:
+            continue
+
+        def filed(result, design=design):
+            storage.append_jsonl(path, {"design": design, **result})
+            return (f"difficulty {design} '{mission_of(result['task'])}' trial "
+                    f"{result['trial']}: right at step {result['first_right']}")
+        # the control stops at its first check that finds it right, most often the first
+        tune, check_every = args[1], args[4]
+        steps = min(tune.max_steps, check_every)
+        cost = steps * CONTROL_STEP_S["logic", args[0].init] if design == "paper" \
+            else BEST_TASK_S["logic"]
+        jobs.append(Job("difficulty", args, cost, filed))
+    return jobs
+
+
+def _baseline_jobs(config: ReproduceConfig, out: str, locks: ExitStack,
+                   verbose: bool) -> list[Job]:
+    if not config.baseline_trials:
+        return []
+
+    baseline = BaselineConfig(trials=config.baseline_trials, tasks=config.baseline_tasks,
+                              max_steps=config.baseline_max_steps, seed=config.seed)
+    folder = os.path.join(out, "baseline")
+    locks.enter_context(storage.locked(folder))
+
+    def filed(record):
+        add_trial(folder, record)
+        return f"baseline trial {record['trial']}: steps {record['steps']}"
+    return [Job("baseline", (baseline, i, folder, verbose),
+                baseline.tasks * baseline.max_steps * BASELINE_STEP_S, filed)
+            for i in todo(baseline, folder)]
+
+
+def _leave_translator(out: str, home: str | None) -> None:
+    """Put the translator of the whole language (trial 0 of the phrase translator after its
+    24 tasks) or, without it, the best pretrained one (trial 0 after the 18 conjunctions)
+    where ``follow`` looks by default, unless one is there already."""
+
+    home = home or DEFAULT_TRANSLATOR
+    sources = [os.path.join(out, "serial", name, "trial-0")
+               for name in ("extended-pretrained-logic-d1", "best-pretrained-logic-d1")]
+    source = next((s for s in sources if storage.has_version(s)), None)
+    if source and not storage.has_version(home):
+        translator, meta = load_translator(source)
+        save_translator(translator, home, meta.get("history", []))

@@ -1,0 +1,247 @@
+"""Phrase translator: every word of the mission is given a role, and the roles are read as a
+union of noun phrases, the normal form in which missions word a goal set (``algebra.describe``).
+
+    "pick up a     ball that is   not red or   blue"
+     skip skip break ball skip skip not red skip blue     <- one role per word
+     one phrase: types {ball}, colours all but {red, blue}
+     expression: pickup_ball and not (pickup_red or pickup_blue)
+
+The roles are the 9 primitives, ``not`` (what follows in the phrase is excluded), ``break``
+(a new phrase starts: "a", "an", "the") and ``skip``. A word's score for a role is how close
+its pretrained input embedding is to the role's word, past a threshold, plus what has been
+learned about that word:
+
+    score(word w, role r) = s * (cos(e_w, e(word of r)) - tau_r) + G * L[w, r]
+    score(word w, skip)   =                                         G * L[w, skip]
+
+The word of a primitive is its own ("red", "ball"); of ``not`` and ``break``, "not" and "a".
+``L``, one row of role logits per vocabulary word (zero at first), is all that fine-tuning
+changes: what a mission teaches about a word stays with that word, so learning "neither"
+cannot unlearn "red". A word may be read as a primitive only where its cosine passes the
+threshold (the other primitives are masked): learning chooses between reading a word and
+skipping it, and for the operator words which operator, but never lets "nor" stand in for
+"yellow". The grammar carries the structure (``or`` within a phrase, ``and``
+between a colour and a type, negation by exclusion) and the embeddings carry what a word
+never trained on means: "violet" reads as purple and "sphere" as ball before any training.
+Each word's role is drawn independently, so an expression's log-probability is the sum over
+the words; ``AlgebraDecoder``'s fine-tuning (``finetune.py``) trains it unchanged. The
+encoder's contextual states are not used: the grammar already says what context would.
+
+A mission is refused (``check_readable``) when a word is unknown to the pretrained tokenizer
+(split into pieces, or its unknown token: "chartreuse") or when fewer than ``min_confidence`` of the
+readings sampled from the role distributions have the goal set of the likeliest one ("pick
+up the orange ball": orange is about as near yellow as red and purple): a reading that rests
+on a guess is not acted on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from goalgebra.core.algebra import (
+    ANY_OBJECT,
+    COLORS,
+    PRIMITIVES,
+    TYPES,
+    Not,
+    Prim,
+    conjunction,
+    disjunction,
+    mission_words,
+)
+from goalgebra.options import setting, validate
+from goalgebra.translators.decoding import (
+    INITS,
+    MIN_CONFIDENCE,
+    AlgebraDecoder,
+    TranslatorError,
+    check_mission,
+    entropy_of,
+)
+
+ROLES: tuple[str, ...] = PRIMITIVES + ("not", "break", "skip")
+NOT, BREAK, SKIP = (ROLES.index(r) for r in ("not", "break", "skip"))
+ROLE_WORDS = {"not": "not", "break": "a"}  # where the operator roles' word vectors start
+SCORE_SCALE = 20.0  # s: a word's own primitive leads skip by 14 logits, "violet"'s by 1.4
+LEXICON_GAIN = 50.0  # G: Adam moves a weight ~lr a step; 0.15 logits a step at lr 3e-3
+
+
+@dataclass(frozen=True)
+class PhraseConfig:
+    """The phrase translator (this module's docstring)."""
+
+    design: str = setting("phrase", "translator design", choices=("phrase",))
+    init: str = setting("pretrained", "pretrained weights or the same architecture at "
+                                      "random", choices=INITS)
+    primitive_threshold: float = setting(0.3, "phrase: cosine to a primitive's word past which "
+                                              "a word may read as that primitive")
+    not_threshold: float = setting(0.3, "phrase: cosine to 'not' past which a word leans to "
+                                        "not")
+    break_threshold: float = setting(0.6, "phrase: cosine to 'a' past which a word leans to "
+                                          "starting a phrase")
+    min_confidence: float = setting(MIN_CONFIDENCE, "phrase: refuse a mission when fewer "
+                                    "sampled readings agree with the likeliest", minimum=0)
+
+    def __post_init__(self):
+        validate(self)
+
+    @property
+    def grammar(self) -> str:
+        return "phrases"  # reads every goal set, as the extended grammar does
+
+
+class PhraseNet(nn.Module):
+    """Role scores for every word of a mission; see the module docstring."""
+
+    def __init__(self, encoder: nn.Module, primitive_ids: list[list[int]],
+                 role_word_ids: list[int], config: PhraseConfig):
+        super().__init__()
+        self.encoder = encoder  # for its word embeddings (and so that it saves whole)
+        width = max(len(i) for i in primitive_ids)  # subwords of each primitive's word
+        self.register_buffer("primitive_ids", torch.tensor(
+            [i + [-1] * (width - len(i)) for i in primitive_ids]), persistent=False)
+        self.register_buffer("role_word_ids", torch.tensor(role_word_ids), persistent=False)
+        self.register_buffer("threshold", torch.tensor(
+            [config.primitive_threshold] * len(PRIMITIVES)
+            + [config.not_threshold, config.break_threshold]), persistent=False)
+        self.lexicon = nn.Embedding(encoder.config.vocab_size, len(ROLES))
+        nn.init.zeros_(self.lexicon.weight)
+
+    def get_input_embeddings(self) -> nn.Embedding:
+        return self.encoder.get_input_embeddings()
+
+    def get_encoder(self) -> nn.Module:
+        return self.encoder
+
+    def role_vectors(self) -> torch.Tensor:
+        """The roles' words ``[11, d]``: each primitive's (the mean of its subwords'
+        embeddings), then "not" and "a"."""
+        ids = self.primitive_ids
+        table = self.get_input_embeddings()(ids.clamp(min=0))
+        keep = (ids >= 0).unsqueeze(-1).float()
+        operators = self.get_input_embeddings()(self.role_word_ids)
+        return torch.cat([(table * keep).sum(1) / keep.sum(1), operators])
+
+    def forward(self, ids: torch.Tensor) -> torch.Tensor:
+        """Scores ``[T, len(ROLES)]`` of the words ``ids`` ``[T]``."""
+        words = self.get_input_embeddings()(ids)
+        unit = nn.functional.normalize(self.role_vectors(), dim=-1)
+        match = nn.functional.normalize(words, dim=-1) @ unit.T  # [T, 11]
+        prior = nn.functional.pad(SCORE_SCALE * (match - self.threshold), (0, 1))
+        scores = prior + LEXICON_GAIN * self.lexicon(ids)
+        # A word reads as a primitive only if its embedding is near that primitive's word:
+        # otherwise two words could swap their readings ("nor" as yellow, "yellow" skipped,
+        # the same goal set) and the swap would unlearn every other mission with "yellow".
+        far = nn.functional.pad(match[:, :len(PRIMITIVES)] < self.threshold[:len(PRIMITIVES)],
+                                (0, len(ROLES) - len(PRIMITIVES)))
+        return scores.masked_fill(far, float("-inf"))
+
+
+def read_roles(roles: list[int]) -> str:
+    """The expression of a sequence of word roles: phrases separated by ``break``; in each, the
+    colours and types named (all when none is), less those named after ``not``. A ``break``
+    right after ``not`` does not end the phrase ("that is not a box"). A mission that names
+    nothing reads as any object (every sequence of roles is a well-formed expression). A
+    colour after a type outside an exclusion also starts a phrase ("a red box or any blue
+    ball": in English the colour comes before the noun it qualifies)."""
+    phrases, phrase, excluding, due = [], ([], [], [], []), False, False
+
+    def close():
+        if any(phrase):
+            phrases.append(_phrase_expr(*phrase))
+    for r in roles:
+        if r == BREAK and not due:
+            close()
+            phrase, excluding = ([], [], [], []), False
+        elif r == NOT:
+            excluding = due = True
+        elif r < len(PRIMITIVES):
+            word = PRIMITIVES[r].removeprefix("pickup_")
+            if word in COLORS and phrase[1] and not excluding:
+                close()
+                phrase = ([], [], [], [])
+            slot = (2 if word in COLORS else 3) if excluding else (0 if word in COLORS else 1)
+            if word not in phrase[slot]:
+                phrase[slot].append(word)
+            due = False
+    close()
+    return str(disjunction(*phrases)) if phrases else str(_phrase_expr([], [], [], []))
+
+
+def _phrase_expr(colors: list[str], types: list[str], not_colors: list[str],
+                 not_types: list[str]):
+    parts = [disjunction(*(Prim(f"pickup_{w}") for w in group))
+             for group in (colors, types) if group]
+    parts += [Not(disjunction(*(Prim(f"pickup_{w}") for w in group)))
+              for group in (not_colors, not_types) if group]
+    if not parts:
+        return disjunction(*(Prim(f"pickup_{t}") for t in TYPES))
+    return conjunction(*parts)
+
+
+class PhraseTranslator(AlgebraDecoder):
+    """Missions to expressions through ``PhraseNet``: a "sequence" is the role of each word of
+    the mission (its non-special subwords, in order), and ``to_text`` reads it
+    (``read_roles``). Same interface as the other designs for decoding and fine-tuning."""
+
+    default_frozen = "encoder"
+
+    def __init__(self, encoder: nn.Module, tokenizer, config: PhraseConfig = PhraseConfig()):
+        ids = [tokenizer(p.removeprefix("pickup_"), add_special_tokens=False)["input_ids"]
+               for p in PRIMITIVES]
+        anchors = [tokenizer.convert_tokens_to_ids(ROLE_WORDS[r]) for r in ("not", "break")]
+        super().__init__(PhraseNet(encoder, ids, anchors, config), "extended")
+        self.tokens, self.end = ROLES, -1  # no end token: one role per word
+        self.config, self.tokenizer = config, tokenizer
+        self.min_confidence = config.min_confidence
+
+    def context(self, mission: str) -> torch.Tensor:
+        """The mission's subword ids, special tokens left out ``[T]``."""
+        ids = self.tokenizer(check_mission(mission), add_special_tokens=False)["input_ids"]
+        if not ids:
+            raise TranslatorError(f"no words to read in {mission[:40]!r}")
+        return torch.tensor(ids, device=self.device)
+
+    def role_log_probs(self, mission: str, temperature: float = 1.0) -> torch.Tensor:
+        """``[T, len(ROLES)]`` log-probabilities of each word's role (with grad)."""
+        return torch.log_softmax(self.model(self.context(mission)) / temperature, -1)
+
+    def sample_scored(self, mission: str, n: int = 1, temperature: float = 1.0,
+                      greedy: bool = False, generator: torch.Generator | None = None
+                      ) -> tuple[list[list[int]], torch.Tensor, torch.Tensor]:
+        logp = self.role_log_probs(mission, temperature)  # [T, R]
+        if greedy:
+            picks = logp.argmax(-1).expand(n, -1)
+        else:
+            picks = torch.multinomial(logp.detach().exp(), n, replacement=True,
+                                      generator=generator).T  # [n, T]
+        chosen = logp.gather(1, picks.T).T  # [n, T]
+        entropy = entropy_of(logp).mean().expand(n)
+        return picks.tolist(), chosen.sum(1), entropy
+
+    def log_prob(self, mission: str, seqs: list[list[int]],
+                 temperature: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+        logp = self.role_log_probs(mission, temperature)
+        picks = torch.tensor(seqs, device=self.device)
+        if picks.shape[1:] != (logp.shape[0],):
+            raise TranslatorError("a role sequence must give one role per word of the mission")
+        chosen = logp.gather(1, picks.T).T
+        return chosen.sum(1), entropy_of(logp).mean().expand(len(seqs))
+
+    def to_text(self, seq: list[int]) -> str:
+        return read_roles(seq)
+
+    @torch.no_grad()
+    def check_readable(self, mission: str) -> None:
+        """``AlgebraDecoder.check_readable``, and a mission whose likeliest reading names no
+        colour and no type while none of its words names "any object" is incomplete too
+        ("pick up the thing" reads as any object; "pick up" does not)."""
+        super().check_readable(mission)
+        roles = self.sample(mission, greedy=True)[0]
+        if all(r >= len(PRIMITIVES) for r in roles) and not ANY_OBJECT & set(
+                mission_words(mission)):
+            raise TranslatorError(f"{mission[:40]!r} is incomplete: it does not say what to "
+                                  "pick up")

@@ -1,0 +1,82 @@
+"""Value-function interface, composition over the parse tree, and the composed policy.
+
+A value-function set maps a batch of observations to ``{name: Q [batch, goals, actions]}`` for
+the names in ``VALUE_FUNCTIONS`` (9 primitives, MAX, MIN). Composition follows the Boolean task
+algebra of Nangue Tasse et al. (2020): OR = max, AND = min, NOT = (Q_MAX + Q_MIN) - Q.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from goalgebra.core.algebra import And, Expr, Not, Or, Prim, as_expr
+
+
+class ValueFunctions(Protocol):
+    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None
+                 ) -> Mapping[str, torch.Tensor]:
+        """Q ``[B, goals, actions]`` per name; given ``present [B, goals]``, the values at
+        goals not present may be any finite number (a policy masks them out)."""
+        ...
+
+
+def compose(expr: Expr, q: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    """The value function of ``expr`` from those of the primitives, MAX and MIN."""
+    match expr:
+        case Prim(name):
+            return q[name]
+        case Not(arg):
+            return q["MAX"] + q["MIN"] - compose(arg, q)
+        case And(left, right):
+            return torch.minimum(compose(left, q), compose(right, q))
+        case Or(left, right):
+            return torch.maximum(compose(left, q), compose(right, q))
+    raise TypeError(f"not an expression: {expr!r}")
+
+
+def greedy_actions(q: torch.Tensor, goals_present: torch.Tensor | np.ndarray) -> torch.Tensor:
+    """pi(s) = argmax_a max_g Q(s, g, a) over the goals present in the room, ``[B]``.
+
+    Without the mask the max over goals can chase an object that is not there.
+    """
+    present = torch.as_tensor(goals_present, dtype=torch.bool, device=q.device)
+    masked = q.masked_fill(~present[:, :, None], float("-inf"))
+    return masked.amax(dim=1).argmax(dim=1)
+
+
+class ComposedPolicy:
+    """Acts greedily on the composed value function of a task."""
+
+    def __init__(self, values: ValueFunctions, task: str | Expr):
+        self.values = values
+        self.expr = as_expr(task)
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray, goals_present: np.ndarray) -> np.ndarray:
+        q = compose(self.expr, self.values(obs, goals_present))
+        return greedy_actions(q, goals_present).cpu().numpy()
+
+
+def act_out(policy: ComposedPolicy, env, seed: int, frames: bool = False) -> dict:
+    """One episode of ``policy`` in ``env`` (a ``PickUpObjEnv`` whose task is the policy's):
+    the room's mission, steps taken, success, the goal picked up (``NO_GOAL``: none) and, with
+    ``frames``, the rendered frames from the start."""
+    obs, info = env.reset(seed=seed)
+    result = {"mission": info["mission"], "frames": []}
+
+    def snap() -> None:
+        if frames:
+            result["frames"].append(env.get_frame(highlight=False, tile_size=32))
+    snap()
+    steps, done = 0, False
+    while not done:
+        action = int(policy(obs[None], info["goals_present"][None])[0])
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        done = terminated or truncated
+        snap()
+    return {**result, "steps": steps, "success": bool(info["success"]), "goal": info["goal"]}

@@ -1,0 +1,158 @@
+"""Q-networks of the goal-oriented value functions, and the value-function interface over
+trained ones.
+
+- ``SharedQNetwork`` (default preset): one network for every goal and value function; the
+  room seen from the agent (``egocentric``) and the goal's colour and type in, Q(s, g, .)
+  of every value function out.
+- ``PerGoalQNetwork`` (paper preset, Appendix B): a Nature-CNN DQN (Mnih et al., 2015) per
+  goal, 84 x 84 RGB in, one value function's 7 Q-values out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
+from torch import nn
+
+from goalgebra.core.algebra import NUM_GOALS, goal_attributes
+from goalgebra.core.env import AGENT_CODE, GOAL_OF_CELL, NUM_ACTIONS
+
+_KIND_OF_CELL = torch.from_numpy(GOAL_OF_CELL)  # [object code, colour code] -> goal, or -1
+GOAL_ATTRIBUTES = torch.tensor(goal_attributes(), dtype=torch.float32)  # [goals, colours + types]
+
+
+def egocentric(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The whole room seen from the agent: ``[B, K, K]`` wall and goal-index grids, K = 2W - 3,
+    the agent at the centre facing up (row 0 is farthest ahead). Moving and turning act the
+    same everywhere in this frame, so what is learned in one place holds in all of them."""
+    b, w, h, _ = obs.shape
+    dev = obs.device
+    codes, colors = obs[..., 0].long(), obs[..., 1].long()
+    agent = torch.argmax((codes == AGENT_CODE).view(b, -1).int(), dim=1)
+    ax, ay = agent // h, agent % h
+    d = obs.reshape(b, -1, 3)[torch.arange(b, device=dev), agent, 2].long()
+    reach = w - 2
+    ahead = torch.arange(reach, -reach - 1, -1, device=dev)[:, None]  # rows: distance ahead
+    side = torch.arange(-reach, reach + 1, device=dev)[None, :]  # columns: to the right
+    dirs = torch.as_tensor(np.stack(DIR_TO_VEC), device=dev)
+    fx, fy = dirs[d, 0][:, None, None], dirs[d, 1][:, None, None]
+    x = ax[:, None, None] + ahead * fx - side * fy
+    y = ay[:, None, None] + ahead * fy + side * fx
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    xi, yi = x.clamp(0, w - 1), y.clamp(0, h - 1)
+    rows = torch.arange(b, device=dev)[:, None, None]
+    cell_codes, cell_colors = codes[rows, xi, yi], colors[rows, xi, yi]
+    wall = ~inside | (cell_codes == OBJECT_TO_IDX["wall"])
+    kind = torch.where(inside, _KIND_OF_CELL.to(dev)[cell_codes, cell_colors], -1)
+    return wall, kind
+
+
+class SharedQNetwork(nn.Module):
+    """Q(s, g, .) for every value function, the goal an input: the egocentric room (walls,
+    objects, objects of the goal's kind) and the goal's colour and type -> ``[heads, A]``."""
+
+    def __init__(self, view_cells: int, num_heads: int, hidden: int):
+        super().__init__()
+        self.num_heads = num_heads
+        self.body = nn.Sequential(
+            nn.Linear(3 * view_cells + GOAL_ATTRIBUTES.shape[1], hidden), nn.ReLU(),
+            nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, num_heads * NUM_ACTIONS))
+
+    @staticmethod
+    def view(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return egocentric(obs)
+
+    def forward(self, obs, rows: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        """obs ``[B, W, H, 3]`` (or its ``view``, computed once for several passes); rows,
+        goals ``[R]``: each row's observation and goal. Returns ``[R, heads, actions]``."""
+        wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
+        kind = kind[rows]
+        x = torch.cat([wall[rows].flatten(1), (kind >= 0).flatten(1),
+                       (kind == goals[:, None, None]).flatten(1)], dim=1).float()
+        x = torch.cat([x, GOAL_ATTRIBUTES.to(x.device)[goals]], dim=1)
+        return self.body(x).view(len(rows), self.num_heads, NUM_ACTIONS)
+
+
+def build_network(network: str, obs_type: str, obs_shape: tuple[int, ...], num_heads: int,
+                  hidden: int) -> nn.Module:
+    """``shared-mlp`` on symbolic observations, ``per-goal-nature-cnn`` on 84 x 84 RGB."""
+    if network == "per-goal-nature-cnn":
+        if obs_type != "rgb" or tuple(obs_shape) != (84, 84, 3):
+            raise ValueError("the per-goal Nature CNN reads 84 x 84 RGB observations")
+        return PerGoalQNetwork()
+    if obs_type != "symbolic":
+        raise ValueError("the shared-mlp network reads symbolic observations")
+    return SharedQNetwork((2 * obs_shape[0] - 3) ** 2, num_heads, hidden)
+
+
+def goal_q(net: nn.Module, obs: torch.Tensor,
+           present: torch.Tensor | None = None) -> torch.Tensor:
+    """``[B, goals, heads, actions]``: for every goal, or, given ``present [B, goals]``, for
+    the goals present only (zeros elsewhere): a room holds 2 of the 18 goals with one
+    distractor, and the greedy policy looks at those alone."""
+    b = len(obs)
+    if present is None:
+        rows = torch.arange(b, device=obs.device).repeat_interleave(NUM_GOALS)
+        goals = torch.arange(NUM_GOALS, device=obs.device).repeat(b)
+        return net(obs, rows, goals).view(b, NUM_GOALS, net.num_heads, NUM_ACTIONS)
+    rows, goals = torch.nonzero(present, as_tuple=True)
+    q = torch.zeros(b, NUM_GOALS, net.num_heads, NUM_ACTIONS, device=obs.device)
+    q[rows, goals] = net(obs, rows, goals)
+    return q
+
+
+class LearnedValues:
+    """The value-function interface (``goalgebra.values.compose``) over trained networks: each
+    learner (``dqn.Learner``) gives the value functions of its heads, ``learner.names``."""
+
+    def __init__(self, learners: list, device: str = "cpu"):
+        self.learners, self.device = learners, device
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None
+                 ) -> dict[str, torch.Tensor]:
+        x = torch.as_tensor(np.asarray(obs), device=self.device)
+        mask = None if present is None else torch.as_tensor(np.asarray(present), dtype=torch.bool,
+                                                            device=self.device)
+        values = {}
+        for learner in self.learners:
+            q = goal_q(learner.net, x, mask)
+            values.update({name: q[:, :, i].cpu() for i, name in enumerate(learner.names)})
+        return values
+
+
+class NatureCNN(nn.Module):
+    """The paper's Appendix B: 84 x 84 x 3 -> 7 Q-values."""
+
+    def __init__(self, outputs: int = NUM_ACTIONS):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(3, 32, 8, stride=4), nn.ReLU(),
+            nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+            nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(),
+            nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, outputs))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.net(images.permute(0, 3, 1, 2).float() / 255.0)
+
+
+class PerGoalQNetwork(nn.Module):
+    """One Nature-CNN DQN per goal, for one value function (the paper's)."""
+
+    num_heads = 1
+
+    def __init__(self):
+        super().__init__()
+        self.goals = nn.ModuleList(NatureCNN() for _ in range(NUM_GOALS))
+
+    @staticmethod
+    def view(obs: torch.Tensor) -> torch.Tensor:
+        return obs
+
+    def forward(self, obs: torch.Tensor, rows: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        out = torch.empty(len(rows), 1, NUM_ACTIONS, device=obs.device)
+        for g in torch.unique(goals).tolist():
+            sel = goals == g
+            out[sel, 0] = self.goals[g](obs[rows[sel]])
+        return out

@@ -1,0 +1,67 @@
+"""Every script under benchmarks/ runs, on a tiny budget, against today's code: a benchmark
+that no longer runs would leave RESULTS.md's commands unrepeatable."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+QUICK = "tests/data/reproduce-quick"
+
+
+def script(name: str, *args: str, timeout: int = 600) -> str:
+    result = subprocess.run([sys.executable, f"benchmarks/{name}", *args], cwd=ROOT,
+                            capture_output=True, text=True, timeout=timeout)
+    assert result.returncode == 0, (name, result.stderr[-2000:])
+    return result.stdout
+
+
+@pytest.fixture(scope="module")
+def tiny_values(tmp_path_factory):
+    """A train-values run in the default room, as bench_values.py makes it."""
+    out = tmp_path_factory.mktemp("bench")
+    text = script("bench_values.py", "--max-steps", "2000", "--episodes", "2", "--out", str(out))
+    assert "conjunctions" in text
+    return str(out / "d1-s0")
+
+
+def test_the_record_readers_run_on_a_reproduce_folder():
+    assert "trial" in script("baseline_summary.py", f"{QUICK}/baseline")
+    assert "baseline" in script("fig3f_summary.py", "benchmarks/results/reproduce-paper")
+    assert "steps" in script("serial_table.py", f"{QUICK}/serial/best-pretrained-logic-d1")
+
+
+def test_the_hand_made_mutants_still_apply():
+    assert "all 46 mutants apply" in script("mutate_by_hand.py", "--check")
+
+
+@pytest.mark.slow
+def test_the_speed_benchmarks_run(tiny_values, tmp_path):
+    assert "env steps/s" in script("bench_env.py", "--repeats", "1", "--steps", "300",
+                                   "--run", tiny_values)
+    assert "fused" in script("bench_baseline.py", "--max-steps", "1100", "--repeats", "1")
+    assert "greedy_translation_s" in script("bench_translator.py", "--seeds", "0", "--settings",
+                                            "--out", str(tmp_path / "t.json"))
+    assert "MB" in script("translator_checkpoint_size.py")
+
+
+@pytest.mark.slow
+def test_the_study_scripts_run(tiny_values, tmp_path):
+    from goalgebra.translators.models import build_translator, save_translator
+    from goalgebra.translators.phrase import PhraseConfig
+
+    model = str(tmp_path / "phrase")
+    save_translator(build_translator(PhraseConfig()), model, [])
+    script("extended_end_to_end.py", "--model", model, "--run", tiny_values, "--episodes", "1",
+           "--out", str(tmp_path / "e2e.json"))
+    assert (tmp_path / "e2e.json").exists()
+    script("sweep_baseline.py", "--tasks", "1", "--eps-steps", "100", "--lr", "1e-3",
+           "--max-steps", "50", "--workers", "1", "--out", str(tmp_path / "sweep"))
+
+
+def test_every_script_is_run_here():
+    source = Path(__file__).read_text()
+    scripts = {p.name for p in (ROOT / "benchmarks").glob("*.py")}
+    assert {s for s in scripts if f'"{s}"' not in source} == set()

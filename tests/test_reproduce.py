@@ -1,0 +1,154 @@
+"""goalgebra reproduce: its presets, its grid, and the whole path on a tiny budget."""
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from goalgebra.experiments import reproduce as experiments
+from goalgebra.experiments.records import load_trials
+from goalgebra.experiments.reproduce import PRESETS, Progress, ReproduceConfig, grid, reproduce
+
+
+def test_the_presets_hold_the_documented_settings():
+    quick, paper = PRESETS["quick"], PRESETS["paper"]
+    assert quick == ReproduceConfig()
+    assert (paper.trials, paper.control_trials, paper.distractors) == (10, 10, (1, 4))
+    assert (paper.control_tasks, paper.control_check_every) == (18, 100)
+    assert (paper.baseline_trials, paper.baseline_tasks, paper.baseline_max_steps) == \
+        (10, 18, 20_000)
+    settings = grid(paper)
+    assert len(settings) == 2 * 2 * 2 * 2 + 1  # design x init x feedback x distractors, and
+    by_name = {s.name: s for s in settings}  # the whole language's phrase translator
+    extended = by_name["extended-pretrained-logic-d1"].config
+    assert extended.translator.design == "phrase" and extended.trials == 5
+    assert extended.extended_tasks == 6 and extended.read_extended
+    assert by_name["best-pretrained-env-d4"].values == "d4"  # env feedback: learned values
+    assert by_name["control-random-logic-d1"].values == "exact"  # logic needs none
+    control = by_name["control-pretrained-env-d1"].config
+    assert control.translator.design == "seq2seq" and control.finetune.check_every == 100
+    assert control.finetune.check_episodes == 100 and control.finetune.solved_successes == 95
+    assert by_name["best-random-logic-d4"].config.finetune.num_distractors == 4
+
+
+def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
+    config = ReproduceConfig(trials=1, control_trials=1, control_tasks=2, control_max_steps=2,
+                             control_check_every=1, inits=("pretrained",),
+                             feedbacks=("logic",), values="exact", difficulty_trials=1,
+                             difficulty_max_steps=2, baseline_trials=1, baseline_tasks=1,
+                             baseline_max_steps=40, extended_trials=0)
+    config = dataclasses.replace(config, trials=1)
+    out = str(tmp_path / "out")
+    lines = []
+    home = str(tmp_path / "translator")  # where follow would look
+    stopped = reproduce(config, out, executor="inline", log=lines.append,
+                        translator_home=home, time_limit=0)  # no job fits: none starts
+    assert lines[-1].startswith("time limit: 39 jobs not started (about 0 min of one core")
+    assert "**Not finished**: stopped at its time limit" in Path(stopped).read_text()
+    assert json.loads(Path(out, "metadata.json").read_text())["jobs_left"] == 39
+    assert not load_trials(os.path.join(out, "serial", "best-pretrained-logic-d1"))
+    lines.clear()
+    report = reproduce(config, out, executor="inline", log=lines.append, translator_home=home)
+    meta = json.loads(Path(out, "metadata.json").read_text())
+    took = time.mktime(time.strptime(meta["finished"], "%Y-%m-%d %H:%M:%S")) - \
+        time.mktime(time.strptime(meta["started"], "%Y-%m-%d %H:%M:%S"))
+    assert took >= 5 and meta["preset"]["baseline_tasks"] == 1  # the run's own span
+    text = Path(report).read_text()
+    assert "| best, pretrained, logic, 1 dist. | 1 | 5.0 | 100% | 86% |" in text
+    assert "baseline (no algebra)" in text and "fig3.png" in text and "fig4.png" in text
+    for name in ("fig3.png", "fig3.pdf", "fig3.csv", "fig4.png", "fig3f.png"):
+        assert os.path.getsize(os.path.join(out, "figures", name)) > 0
+    assert len(load_trials(os.path.join(out, "serial", "best-pretrained-logic-d1"))) == 1
+    from goalgebra.translators.models import load_translator
+
+    assert load_translator(home)[0].translate("pick up the red ball")[0] in (
+        "pickup_red and pickup_ball", "pickup_ball and pickup_red")
+    again = []
+    reproduce(config, out, executor="inline", log=again.append, translator_home=home)
+    assert "0 jobs to run: 0 serial, 0 baseline, 0 difficulty" in again
+
+
+def test_learned_values_are_trained_only_for_settings_with_trials_left(tmp_path):
+    from goalgebra import storage
+
+    config = ReproduceConfig(trials=2, control_trials=0, feedbacks=("env", "logic"),
+                             inits=("pretrained",), distractors=(1, 4), difficulty_trials=0,
+                             baseline_trials=0, extended_trials=0)
+    settings, out = grid(config), str(tmp_path)
+    assert experiments.values_needed(settings, out) == ["d1", "d4"]
+    folder = os.path.join(out, "serial", "best-pretrained-env-d1")
+    os.makedirs(folder)
+    storage.append_jsonl(os.path.join(folder, "trials.jsonl"), {"trial": 0, "steps": [5]})
+    assert experiments.values_needed(settings, out) == ["d1", "d4"]  # trial 1 still reads d1
+    storage.append_jsonl(os.path.join(folder, "trials.jsonl"), {"trial": 1, "steps": [5]})
+    assert experiments.values_needed(settings, out) == ["d4"]
+    exact = dataclasses.replace(config, values="exact")
+    assert experiments.values_needed(grid(exact), str(tmp_path / "none")) == []
+
+
+def test_difficulty_runs_of_other_settings_are_refused_not_mixed(tmp_path):
+    """A Fig. 4 record checked every step is not one of a run that checks every 100 (its
+    protocol step differs), so a folder holding it is refused; a record that fits is kept."""
+    config = dataclasses.replace(PRESETS["paper"], difficulty_trials=1)
+    path = tmp_path / "difficulty.jsonl"
+    row = {"design": "paper", "task": "pickup_red and pickup_box", "trial": 0, "first_right": 9,
+           "protocol": 100, "max_steps": 300, "check_every": 100}
+    path.write_text(json.dumps(row) + "\n")
+    assert len(experiments._difficulty_jobs(config, str(tmp_path))) == 2 * 18 - 1
+    path.write_text(json.dumps({**row, "check_every": 1, "protocol": 9}) + "\n")
+    with pytest.raises(ValueError, match="holds translation-difficulty runs of other settings"):
+        experiments._difficulty_jobs(config, str(tmp_path))
+
+
+def test_time_left_weighs_the_jobs_by_their_estimated_cost(monkeypatch):
+    """A long job done in 3,000 s, two jobs a tenth as long left: 600 s, not the 6,000 s that
+    counting jobs would say; hours once it is long."""
+    clock = iter([0.0, 3000.0, 3300.0])
+    monkeypatch.setattr(experiments.time, "perf_counter", lambda: next(clock))
+    lines = []
+    progress = Progress([6000.0, 600.0, 600.0], lines.append)
+    progress(0, "baseline trial 4")
+    progress(2, "control trial 1")
+    assert lines == ["[1/3] baseline trial 4; about 10 min left",
+                     "[2/3] control trial 1; about 5 min left"]
+    clock = iter([0.0, 1.0])
+    lines.clear()
+    Progress([1.0, 10_000.0], lines.append)(0, "best trial 0")
+    assert lines == ["[1/2] best trial 0; about 2.8 h left"]
+
+
+def test_a_job_starts_under_a_time_limit_only_if_its_cost_with_margin_fits():
+    assert experiments.fits(0.0, 100.0, None) and experiments.fits(0.0, 100.0, 175.0)
+    assert not experiments.fits(0.5, 100.0, 175.0)  # 0.5 + 1.75 x 100 > 175
+    assert not experiments.fits(0.0, 100.0, 160.0)  # the cost alone fits, not its margin
+
+
+def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
+    """Calibration against RESULTS' runs on this CPU (one trial a core): a baseline trial of
+    18 tasks took 5,528 and 6,056 s; the paper's control on all 18 tasks, 1 distractor, with
+    env feedback 1,022-1,772 s a trial pretrained and 1,300-2,264 s at random init, with
+    logic feedback 766-1,208 s pretrained. Long jobs first and the time left rest on these."""
+    paper = PRESETS["paper"]
+    baseline = paper.baseline_tasks * paper.baseline_max_steps * experiments.BASELINE_STEP_S
+    assert 6056 / 2 < baseline < 5528 * 2
+
+    def control(feedback, init):
+        return experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps,
+                                              feedback, init)
+    assert 1772 / 2 < control("env", "pretrained") < 1022 * 2
+    assert 2264 / 2 < control("env", "random") < 1300 * 2
+    assert 1208 / 2 < control("logic", "pretrained") < 766 * 2
+
+
+def test_the_cost_margin_covers_the_slowest_measured_control_trials():
+    """The slowest control trial of each measured kind on this CPU (2026-12-17; env feedback
+    with 4 distractors, pretrained 2,331 s, at random init 4,208 s) must fit in its
+    estimate with margin, or a piece under --time-limit overruns."""
+    paper = PRESETS["paper"]
+    for init, slowest in (("pretrained", 2331), ("random", 4208)):
+        cost = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps,
+                                              "env", init)
+        assert experiments.COST_MARGIN * cost >= slowest, init
