@@ -3,7 +3,7 @@
 import json
 
 from tests.conftest import cli, one_line_error
-from tests.test_serial import record
+from tests.test_records import record
 
 
 def test_plot_draws_a_run_and_writes_the_numbers_behind_it(tmp_path):
