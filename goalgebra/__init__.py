@@ -11,7 +11,7 @@ first use, so that ``import goalgebra`` (and ``goalgebra parse``) does not impor
 
 from importlib import import_module
 
-from goalgebra.core.env import register_envs
+from goalgebra.core.registry import register_envs
 
 register_envs()
 

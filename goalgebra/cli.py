@@ -28,7 +28,7 @@ from goalgebra.core.algebra import (
     truth_of,
 )
 from goalgebra.storage import CheckpointError
-from goalgebra.translators.models import DEFAULT_TRANSLATOR  # noqa: E402
+from goalgebra.translators import DEFAULT_TRANSLATOR  # a constant: imports no torch
 
 
 class UsageError(Exception):
@@ -558,8 +558,9 @@ COMMANDS = {
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The command line; with ``command``, only that command's options are built (so that
-    ``follow`` does not import the training code that other commands' options come from)."""
+    """The command line; with ``command``, only that command's options are built ("": none),
+    so that ``parse`` or ``follow`` does not import the training code other commands' options
+    come from."""
     parser = _Parser(prog="goalgebra", description=__doc__,
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -571,13 +572,12 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from goalgebra.translators.decoding import TranslatorError
-
     argv = sys.argv[1:] if argv is None else argv
     try:
-        args = build_parser(argv[0] if argv and argv[0] in COMMANDS else None).parse_args(argv)
+        # only the command given has its options built ("": none, for the top-level help)
+        args = build_parser(argv[0] if argv and argv[0] in COMMANDS else "").parse_args(argv)
         args.command_fn(args)
-    except (UsageError, AlgebraError, TranslatorError, ValueError, CheckpointError,
+    except (UsageError, AlgebraError, ValueError, CheckpointError,
             OSError) as error:
         message = str(error).splitlines()[0] if str(error).strip() else type(error).__name__
         print(f"goalgebra: error: {message[:300]}", file=sys.stderr)

@@ -138,3 +138,13 @@ def small_run(tmp_path_factory):
                          checkpoint_every=6_000, eval_episodes=10, updates_per_step=2, seed=0)
     learners = train(config, run, progress=False, log=lambda _: None)
     return run, config, learners
+
+
+def refused_here(capsys, args: list[str], message: str) -> None:
+    """The command run in this process (no start-up cost) ends with exit status 2 and one line
+    on stderr holding ``message``; an uncaught error would fail the test itself."""
+    from goalgebra.cli import main
+
+    assert main(args) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], lines

@@ -17,7 +17,7 @@ from goalgebra.experiments.baseline import (
     run_baseline,
     tokens,
 )
-from tests.conftest import cli, one_line_error
+from tests.conftest import refused_here
 
 
 def test_the_tokeniser_takes_a_200_word_mission_and_unknown_words():
@@ -37,6 +37,7 @@ EASY = BaselineConfig(trials=1, tasks=1, num_distractors=0, room_size=5, max_ste
                       check_every=1_000, check_episodes=20, read_episodes=1, learning_starts=500)
 
 
+@pytest.mark.slow
 def test_the_baseline_learns_an_easy_task(tmp_path):
     """One object in a small room (3 x 3 inside): reach it and pick it up."""
     torch.set_num_threads(1)
@@ -46,6 +47,7 @@ def test_the_baseline_learns_an_easy_task(tmp_path):
     assert record["env_steps"][0] >= record["steps"][0]  # the checks' episodes count too
 
 
+@pytest.mark.slow
 def test_a_killed_trial_resumes_without_losing_finished_tasks(tmp_path):
     config = dataclasses.replace(EASY, tasks=2, max_steps=600, check_every=300)
     out = str(tmp_path / "run")
@@ -69,6 +71,7 @@ def test_a_killed_trial_resumes_without_losing_finished_tasks(tmp_path):
     assert any("trial 1 task  1" in line for line in lines)
 
 
+@pytest.mark.slow
 def test_the_paper_preset_runs_on_a_tiny_budget(tmp_path):
     config = BaselineConfig(preset="paper", obs_type="rgb", hidden=512, trials=1, tasks=1,
                             max_steps=40, check_every=40, check_episodes=2, read_episodes=1,
@@ -81,5 +84,5 @@ def test_the_paper_preset_runs_on_a_tiny_budget(tmp_path):
     (["baseline", "--trials", "0", "--out", "x"], "must be at least 1"),
     (["baseline", "--lr", "-1", "--out", "x"], "'lr' must be above 0"),
 ])
-def test_bad_baseline_options_get_one_line(args, message):
-    one_line_error(cli(*args), message)
+def test_bad_baseline_options_get_one_line(args, message, capsys):
+    refused_here(capsys, args, message)

@@ -61,12 +61,10 @@ def test_follow_acts_and_writes_a_gif(tmp_path):
     (["frobnicate"], "invalid choice"),
     ([], "required"),
 ])
-def test_bad_input_gets_one_line_and_exit_2(args, message):
-    result = run(*args)
-    assert result.returncode == 2
-    assert "Traceback" not in result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and message in lines[0], result.stderr
+def test_bad_input_gets_one_line_and_exit_2(args, message, capsys):
+    assert main(args) == 2  # in this process: an uncaught error would fail the test
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], lines
 
 
 def test_durations_read_as_seconds():
@@ -114,3 +112,19 @@ def test_follow_and_translate_import_no_training_code():
     assert "goalgebra.values.compose" in loaded and "goalgebra.translators.models" in loaded
     assert not loaded & {"goalgebra.translators.finetune", "goalgebra.values.dqn", "goalgebra.experiments.serial",
                          "goalgebra.experiments.reproduce", "goalgebra.experiments.baseline"}, loaded
+
+
+def test_parse_help_and_refusals_import_no_torch():
+    """Start-up: torch alone takes ~1.6 s to import; a command that needs no model must not
+    pay it."""
+    script = ("import sys, io, contextlib\nfrom goalgebra.cli import main\n"
+              "with contextlib.redirect_stdout(io.StringIO()), "
+              "contextlib.redirect_stderr(io.StringIO()):\n"
+              "    main(['parse', 'pickup_red and not pickup_ball'])\n"
+              "    main(['parse', 'pickup_red and'])\n"
+              "    main(['evaluate', '--episodes', '0'])\n"
+              "    try:\n        main(['--help'])\n    except SystemExit:\n        pass\n"
+              "print(sorted(m for m in ('torch', 'transformers') if m in sys.modules))\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=120)
+    assert result.stdout.strip() == "[]", result.stdout + result.stderr

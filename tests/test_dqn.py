@@ -118,6 +118,7 @@ def test_replay_keeps_the_last_capacity_transitions():
     assert replay.size == 4 and sorted(replay.action.tolist()) == [2, 3, 4, 5]
 
 
+@pytest.mark.slow
 def test_short_training_run_learns_the_small_room(small_run):
     run, config, learners = small_run
     values = LearnedValues(learners)

@@ -22,6 +22,8 @@ from goalgebra.values.qnets import LearnedValues, NatureCNN, PerGoalQNetwork
 from tests.conftest import cli, one_line_error
 from tests.test_dqn import QUIET
 
+pytestmark = pytest.mark.slow  # learning runs, kills and resumes, worker pools
+
 
 def version(run) -> Path:
     return sorted(Path(run).glob("ckpt-*"))[-1]

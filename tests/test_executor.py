@@ -14,6 +14,8 @@ from goalgebra.experiments.serial import PRESETS, trial_job
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = dataclasses.replace(PRESETS["best"], trials=2, tasks=1)
 
+pytestmark = pytest.mark.slow  # learning runs, kills and resumes, worker pools
+
 
 def rows(executor, **kw):
     jobs = [(TINY, i, "exact", None) for i in range(2)]

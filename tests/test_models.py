@@ -12,7 +12,7 @@ from goalgebra.translators.decoding import TranslatorError
 from goalgebra.translators.models import load_translator, save_translator
 from goalgebra.translators.pointer import PointerConfig, PointerTranslator
 from goalgebra.translators.seq2seq import Seq2SeqConfig, Seq2SeqTranslator
-from tests.conftest import MISSION, cli, one_line_error, tiny_bert
+from tests.conftest import MISSION, cli, one_line_error, refused_here, tiny_bert
 
 
 def version_of(folder) -> str:
@@ -55,6 +55,7 @@ def test_a_second_save_adds_a_version_and_keeps_one(saved):
     assert load_translator(folder)[1]["history"] == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("how, message", [
     ("tampered", "does not match its recorded checksum"),
     ("no tokenizer", "tokenizer.json is missing"),
@@ -113,6 +114,7 @@ def test_a_pointer_translator_reads_back_the_same(encoder, tmp_path):
     assert os.path.getsize(weights) < 3e6  # the decoder alone; the frozen MiniLM is ~91 MB
 
 
+@pytest.mark.slow
 def test_a_translator_saved_against_minilm_keeps_what_it_changed_and_checks_its_base(
         encoder, tmp_path):
     """Only weights unlike MiniLM's are written; a changed encoder weight is one of them, and
@@ -150,6 +152,7 @@ def test_a_translator_saved_against_minilm_keeps_what_it_changed_and_checks_its_
                                            "translator.json").read_text())
 
 
+@pytest.mark.slow
 def test_finetune_translate_and_follow_cli_with_the_papers_model_path(tiny_t5_dir, tmp_path):
     """A tiny random T5 through from_pretrained, as T5-small would be."""
     out = str(tmp_path / "ft")
@@ -170,6 +173,7 @@ def test_finetune_translate_and_follow_cli_with_the_papers_model_path(tiny_t5_di
     assert "Traceback" not in followed.stderr
 
 
+@pytest.mark.slow
 def test_a_plain_finetune_makes_a_translator_of_the_whole_language(tmp_path):
     """finetune's default preset is ``extended``: the phrase translator, read by translate and
     follow on missions it was not trained on."""
@@ -198,5 +202,5 @@ def test_a_plain_finetune_makes_a_translator_of_the_whole_language(tmp_path):
     (["translate", "--model", "/no/such/folder", MISSION], "does not exist"),
     (["follow", MISSION, "--model", "/no/such/folder"], "no translator in /no/such/folder"),
 ])
-def test_bad_translator_options_get_one_line(args, message, tmp_path):
-    one_line_error(cli(*args), message)
+def test_bad_translator_options_get_one_line(args, message, capsys):
+    refused_here(capsys, args, message)

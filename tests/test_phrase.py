@@ -181,6 +181,7 @@ def test_fine_tuning_teaches_a_word_it_misread(encoder):
     assert all(accuracy(tr, missions, truths))
 
 
+@pytest.mark.slow
 def test_follow_reads_the_whole_language_and_refuses_what_it_cannot_read(encoder, tmp_path):
     from goalgebra.translators.models import load_translator, save_translator
     from tests.conftest import cli, one_line_error

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from tests.conftest import cli, one_line_error
 from tests.test_records import record
 
@@ -35,6 +37,7 @@ def test_plot_of_a_folder_whose_only_trial_is_torn_says_so(tmp_path):
     assert error.endswith("holds no finished trial")
 
 
+@pytest.mark.slow
 def test_plot_redraws_a_reproduce_folders_figures_and_report_from_its_files(tmp_path):
     """A quick run's records (tests/data), its figures, table and report deleted: plot
     draws them again as reproduce did, and leaves the run's metadata as it was."""

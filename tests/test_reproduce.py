@@ -34,6 +34,7 @@ def test_the_presets_hold_the_documented_settings():
     assert by_name["best-random-logic-d4"].config.finetune.num_distractors == 4
 
 
+@pytest.mark.slow
 def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     config = ReproduceConfig(trials=1, control_trials=1, control_tasks=2, control_max_steps=2,
                              control_check_every=1, inits=("pretrained",),
@@ -89,6 +90,7 @@ def test_learned_values_are_trained_only_for_settings_with_trials_left(tmp_path)
     assert experiments.values_needed(grid(exact), str(tmp_path / "none")) == []
 
 
+@pytest.mark.slow
 def test_difficulty_runs_of_other_settings_are_refused_not_mixed(tmp_path):
     """A Fig. 4 record checked every step is not one of a run that checks every 100 (its
     protocol step differs), so a folder holding it is refused; a record that fits is kept."""

@@ -3,6 +3,8 @@
 import dataclasses
 import json
 
+import pytest
+
 from goalgebra.experiments.records import CSV_COLUMNS, load_trials, summarize
 from goalgebra.experiments.serial import PRESETS, SerialConfig, run_serial
 from goalgebra.translators.finetune import FinetuneConfig
@@ -30,6 +32,7 @@ def test_presets_hold_the_documented_settings():
         (100, "rollouts", 100, 95, 1e-4)
 
 
+@pytest.mark.slow
 def test_tasks_in_series_transfer_and_an_interrupted_run_keeps_its_trials(tmp_path):
     tune = FinetuneConfig(check_every=1, max_steps=60)
     config = SerialConfig(translator=PointerConfig(design="copy", distinct=False,
@@ -49,6 +52,7 @@ def test_tasks_in_series_transfer_and_an_interrupted_run_keeps_its_trials(tmp_pa
     assert [r.split(",")[:2] for r in rows[1:3]] == [["0", "1"], ["0", "2"]]
 
 
+@pytest.mark.slow
 def test_one_task_learned_with_the_best_preset_reads_every_mission(tmp_path):
     """The transfer experiment's headline in miniature: after the first task (5 steps, the
     check interval) the 18 missions, the other wordings and the synonym missions are all read
@@ -65,6 +69,7 @@ def test_one_task_learned_with_the_best_preset_reads_every_mission(tmp_path):
     assert back.distinct and meta["config"]["coverage"] == 5.0
 
 
+@pytest.mark.slow
 def test_a_series_of_one_task_summarises_without_ratios(tmp_path):
     config = dataclasses.replace(PRESETS["best"], trials=1, tasks=1)
     summary = summarize(run_serial(config, str(tmp_path), ExactValues(), **QUIET))
@@ -72,6 +77,7 @@ def test_a_series_of_one_task_summarises_without_ratios(tmp_path):
     assert len(summary["zero_shot_mean"]) == 2
 
 
+@pytest.mark.slow
 def test_serial_refuses_a_folder_of_another_configuration_and_bad_options(tmp_path):
     (tmp_path / "trials.jsonl").write_text(json.dumps({"trial": 0, "steps": [1]}) + "\n")
     (tmp_path / "config.json").write_text("{}")
@@ -85,6 +91,7 @@ def test_serial_refuses_a_folder_of_another_configuration_and_bad_options(tmp_pa
                    "at most 18")
 
 
+@pytest.mark.slow
 def test_a_killed_serial_run_keeps_its_finished_trials_and_reruns_the_interrupted_one(
         tmp_path):
     import signal

@@ -280,17 +280,3 @@ class PickUpObjEnv(RoomGridLevel):
         x, y = self.agent_pos
         obs[x, y] = (AGENT_CODE, COLOR_TO_IDX["red"], self.agent_dir)
         return obs
-
-
-_REGISTERED = {
-    "goalgebra/PickUpObj-v0": {"num_distractors": 1},
-    "goalgebra/PickUpObj-4Dist-v0": {"num_distractors": 4},
-    "goalgebra/PickUpObjRGB-v0": {"num_distractors": 1, "obs_type": "rgb"},
-    "goalgebra/PickUpObjRGB-4Dist-v0": {"num_distractors": 4, "obs_type": "rgb"},
-}
-
-
-def register_envs() -> None:
-    for env_id, kwargs in _REGISTERED.items():
-        if env_id not in gym.registry:
-            gym.register(env_id, entry_point="goalgebra.core.env:PickUpObjEnv", kwargs=kwargs)

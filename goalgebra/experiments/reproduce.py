@@ -39,9 +39,9 @@ from goalgebra.experiments.report import write_report
 from goalgebra.experiments.serial import PRESETS as SERIAL
 from goalgebra.experiments.serial import SerialConfig, check_config, trial_job
 from goalgebra.options import from_dict, setting, validate
+from goalgebra.translators import DEFAULT_TRANSLATOR
 from goalgebra.translators.finetune import FinetuneConfig, make_optimizer, solved, train_step
 from goalgebra.translators.models import (
-    DEFAULT_TRANSLATOR,
     TranslatorConfig,
     build_translator,
     load_translator,

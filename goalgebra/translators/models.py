@@ -40,7 +40,6 @@ DESIGNS: dict[str, type] = {**{read: PointerConfig for read in READS}, "phrase":
 _ON_MINILM = {PointerConfig: PointerTranslator, PhraseConfig: PhraseTranslator}
 """The designs built around a (frozen) MiniLM encoder, and their translator classes."""
 META = "translator.json"
-DEFAULT_TRANSLATOR = os.path.join("runs", "translator")
 """Where ``finetune`` and ``reproduce`` leave the translator that ``follow`` uses by default."""
 
 
