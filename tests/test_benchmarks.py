@@ -45,6 +45,7 @@ def test_the_speed_benchmarks_run(tiny_values, tmp_path):
     assert "greedy_translation_s" in script("bench_translator.py", "--seeds", "0", "--settings",
                                             "--out", str(tmp_path / "t.json"))
     assert "MB" in script("translator_checkpoint_size.py")
+    assert "| parse pickup_red |" in script("bench_startup.py", "--repeats", "1")
 
 
 @pytest.mark.slow
