@@ -122,6 +122,27 @@ def new_version(folder: str, meta: dict) -> Iterator[str]:
         shutil.rmtree(os.path.join(folder, name), ignore_errors=True)
 
 
+PROVENANCE_PACKAGES = ("goalgebra", "torch", "numpy", "gymnasium", "minigrid", "transformers")
+
+
+def provenance() -> dict:
+    """What a saved run was made with: the packages whose versions can move its numbers, the
+    interpreter, the machine and torch's thread count (read from package metadata, so nothing
+    heavy is imported for it)."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    def installed(name: str) -> str | None:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
+    torch = sys.modules.get("torch")
+    return {"python": platform.python_version(), "machine": platform.platform(),
+            "cpus": os.cpu_count(), **{name: installed(name) for name in PROVENANCE_PACKAGES},
+            "torch_threads": torch.get_num_threads() if torch else None}
+
+
 def has_version(folder: str) -> bool:
     return bool(_versions(folder))
 

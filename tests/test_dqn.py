@@ -135,3 +135,15 @@ def test_bad_settings_are_refused_in_one_line():
                          ({"value_functions": ["pickup_pink"]}, "'value_functions'")]:
         with pytest.raises(ValueError, match=message):
             make_config(**bad)
+
+
+def test_each_stop_rule_check_sees_rooms_of_its_own():
+    """A fixed handful of rooms let one hard room hold a good learner back for 200k steps;
+    every check draws new ones (and a resumed run's repeat of a check, the same)."""
+    from goalgebra.core.rollout import episode_seed
+    from goalgebra.values.dqn_run import check_seed
+
+    rooms = [{episode_seed(check_seed(s), i) for i in range(100)} for s in (20_000, 40_000)]
+    assert len(rooms[0]) == 100 and not rooms[0] & rooms[1]
+    assert check_seed(20_000) == check_seed(20_000)
+    assert DQNConfig().eval_episodes >= 100 and make_config("paper").eval_episodes >= 100

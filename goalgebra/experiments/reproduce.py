@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import platform
 import subprocess
 import time
 from collections.abc import Callable
@@ -215,40 +214,27 @@ def difficulty_jobs(config: ReproduceConfig) -> list[tuple[str, tuple]]:
 
 
 def metadata(config: ReproduceConfig) -> dict:
-    import torch
-    import transformers
-
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                                 cwd=os.path.dirname(__file__), timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit = ""
-    from importlib.metadata import version
-
-    return {"preset": dataclasses.asdict(config), "goalgebra": version("goalgebra"),
-            "git_commit": commit or None, "python": platform.python_version(),
-            "torch": torch.__version__, "transformers": transformers.__version__,
-            "machine": platform.platform(), "cpus": os.cpu_count(),
-            "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+    return {"preset": dataclasses.asdict(config), **storage.provenance(),
+            "git_commit": commit or None, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
 
 
-# Rough seconds a job takes on one core of the 2-core CPU, from the runs in RESULTS: a baseline
-# training step ~17 ms; a step of the paper's control with env feedback (50 rollouts per
-# distinct expression sampled) ~0.3 s pretrained and ~0.47 s at random init (0.33-0.61 with
-# 1 distractor, 0.39-0.78 with 4), whose expressions are wrong for longer and so roll out ~2x
-# the env steps (~1,200 a step against ~500); with logic feedback ~0.17 s (no rollouts; 0.1
-# under-ran a time limit; 0.16-0.26 measured at either init, 1 or 4 distractors, on fewer
-# steps than the cap's, so a trial ran 386-1,208 s against its 918 s estimate); a task of
-# the best design ~0.1 s and ~0.05 s. They order the jobs (the longest first) and weigh the
-# time-left estimate, whose jobs differ in length by 10,000 times (a baseline trial ~1.6
-# hours, a best-design trial ~1 s).
+# Rough seconds a job takes on one core of the 2-core CPU, measured on the paper preset's
+# trials (RESULTS): a baseline training step; a step of the paper's control with env feedback
+# (50 rollouts per distinct sampled expression; at random init its expressions are wrong for
+# longer and roll out ~2x the env steps) and with logic feedback (no rollouts); a task of the
+# best design. They order the jobs (the longest first) and weigh the time-left estimate, whose
+# jobs differ in length by 10,000 times.
 BASELINE_STEP_S = 0.017
 CONTROL_STEP_S = {("env", "pretrained"): 0.3, ("env", "random"): 0.47,
                   ("logic", "pretrained"): 0.17, ("logic", "random"): 0.17}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
 # Under a time limit a job starts only while 1.75x its estimated cost fits in the time left:
-# the same setting's control trials vary by up to 1.8x in wall time (0.21-0.44 s a step,
-# pretrained, env, 1 distractor), so 1.25 let a piece overrun.
+# the same setting's control trials vary by up to 1.8x in wall time.
 COST_MARGIN = 1.75
 
 

@@ -78,7 +78,8 @@ class DQNConfig:
     rbar_min: float = setting(-0.1, "goal-oriented penalty for ending at another goal")
     hidden: int = setting(256, "hidden units of the shared network", minimum=1)
     eval_every: int = setting(20_000, "env steps between stop-rule checks", minimum=1)
-    eval_episodes: int = setting(30, "episodes per task in a stop-rule check", minimum=1)
+    eval_episodes: int = setting(100, "episodes per task in a stop-rule check, in rooms new "
+                                      "at every check", minimum=1)
     target_success: float = setting(0.98, "stop once every required task reaches this",
                                     minimum=0)
     target_conjunctions: float = setting(0.99, "... and the 18 conjunctions this, on average",
@@ -116,7 +117,7 @@ PRESETS: dict[str, DQNConfig] = {
                        separate_learners=True, goal_buffer=True, num_envs=1, gamma=0.99,
                        lr=1e-3, tau=0.0, eps_end=0.1, eps_steps=1_000_000,
                        max_steps=11_000_000, double_dqn=False, eval_every=10_000,
-                       checkpoint_every=10_000, eval_episodes=50),
+                       checkpoint_every=10_000),
 }
 
 

@@ -108,7 +108,7 @@ class Run:
                 "learners": [{k: getattr(x, k) for k in LEARNER_COUNTERS} for x in self.learners],
                 "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state().tolist(),
                 "wall_s": self.wall(), "goal_buffer": self.goal_buffer.tolist(),
-                "current": self.current,
+                "current": self.current, "provenance": storage.provenance(),
                 "experience": None if self.experience is None or finished
                 else experience_state(self.experience)}
         from safetensors.numpy import save_file as save_numpy
@@ -219,6 +219,13 @@ def _load_weights(run: Run, version, with_training_state: bool) -> None:
 # --- the stop rule ----------------------------------------------------------------------------
 
 EVAL_SEED = 10_007  # training-time evaluation rooms; reported results use other seeds
+
+
+def check_seed(env_steps: int) -> int:
+    """The rooms of the stop-rule check at ``env_steps``: new rooms at every check (a fixed
+    handful let one hard room hold a good learner back for 200k steps), the same ones when a
+    resumed run repeats the check."""
+    return EVAL_SEED + env_steps  # (episode_seed spreads each seed over its own million rooms)
 ANY_OBJECT = "pickup_box or pickup_ball or pickup_key"
 METRICS = ["value_functions", "env_steps", "episodes", "updates", "epsilon", "td_loss",
            "q_mean", "train_success", "eval_success_conjunctions", "eval_success_min_task",
@@ -233,6 +240,7 @@ def stop_rule_scores(learner: Learner, config: DQNConfig) -> tuple[float | None,
     be a fair test and is not required."""
     values = LearnedValues([learner], config.device)
     batch = RoomBatch(min(ROOMS, config.eval_episodes), **config.room())
+    seed = check_seed(learner.env_steps)
     scores: dict[str, float] = {}
     for name in learner.names:
         if name == "MIN" and len(learner.names) > 1:
@@ -242,14 +250,14 @@ def stop_rule_scores(learner: Learner, config: DQNConfig) -> tuple[float | None,
             return greedy_actions(values(obs, present)[name], present).numpy()
 
         task = name if name in PRIMITIVES else ANY_OBJECT
-        episodes = batch.run(policy, task, config.eval_episodes, seed=EVAL_SEED)
+        episodes = batch.run(policy, task, config.eval_episodes, seed=seed)
         scores[name] = summarize(episodes)["success"]
     if set(learner.names) != set(VALUE_FUNCTIONS):
         return None, scores
 
     def composed(tasks):
         return evaluate(lambda t: ComposedPolicy(values, t), tasks, config.eval_episodes,
-                        seed=EVAL_SEED, num_envs=min(ROOMS, config.eval_episodes),
+                        seed=seed, num_envs=min(ROOMS, config.eval_episodes),
                         **config.room())["mean_success"]
     scores["extended tasks (mean)"] = composed(EXTENDED)
     return composed(CONJUNCTIONS), scores
