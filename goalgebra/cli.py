@@ -149,7 +149,8 @@ def _translator_options(p: argparse.ArgumentParser, preset) -> None:
     declared = {"design"}
     for cls in sorted(set(DESIGNS.values()), key=lambda c: not isinstance(shown, c)):
         add_options(p, cls, shown if isinstance(shown, cls) else None, skip=tuple(declared),
-                    only=("model", "well_formed") if cls.__name__ == "Seq2SeqConfig" else None)
+                    only=("model", "well_formed", "pretraining", "dropout")
+                    if cls.__name__ == "Seq2SeqConfig" else None)
         declared |= set(cls.__dataclass_fields__)
 
 
@@ -357,6 +358,34 @@ def cmd_reproduce(args) -> None:
     print(f"report in {report}; figures in {os.path.join(args.out, 'figures')}")
 
 
+def cmd_pretrain(args) -> None:
+    from goalgebra.options import overrides
+    from goalgebra.translators.models import minilm_encoder_decoder
+    from goalgebra.translators.pretrain import make_config, pretrain
+
+    given = overrides(args, type(make_config()))
+    config = make_config(args.objective, **given)
+    model, tokenizer = minilm_encoder_decoder(pretrained=True)
+    meta = pretrain(config, args.out, model, tokenizer, log=_quiet(args))
+    corpus = meta["corpus"]
+    print(f"pretrained ({config.objective}) for {meta['step']:,} steps in "
+          f"{meta['seconds'] / 60:.1f} min on {corpus['sentences']:,} sentences "
+          f"({corpus['words']:,} words); saved in {args.out}")
+
+
+def cmd_control(args) -> None:
+    from goalgebra.experiments.control import ControlConfig, run_control
+    from goalgebra.options import overrides
+
+    config = ControlConfig(**overrides(args, ControlConfig))
+    path = run_control(config, args.out, _values_spec(args), executor=args.executor,
+                       workers=args.workers if args.executor != "inline" else 1,
+                       log=_quiet(args))
+    with open(path, encoding="utf-8") as table:
+        print(table.read().rstrip())
+    print(f"table in {path}; arms' trials in {args.out}")
+
+
 def cmd_baseline(args) -> None:
     from goalgebra.experiments.baseline import PRESETS, BaselineConfig, run_baseline
     from goalgebra.experiments.records import summarize
@@ -434,6 +463,38 @@ def _reproduce_options(p: argparse.ArgumentParser) -> None:
                         "is finished, and the same command goes on (default: none)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(command_fn=cmd_reproduce)
+
+
+def _pretrain_options(p: argparse.ArgumentParser) -> None:
+    from goalgebra.options import add_options
+    from goalgebra.translators.pretrain import OBJECTIVES, PretrainConfig
+
+    p.description = ("Pretrain the encoder-decoder (MiniLM in both halves) on English "
+                     "docstrings of installed packages, as T5 or BART, for seq2seq's "
+                     "--pretraining. Resumes where it stopped.")
+    p.add_argument("--objective", default="span", choices=OBJECTIVES,
+                   help="span: T5's span corruption; denoise: BART's text infilling, the "
+                        "whole sentence back (default: span; each has its preset)")
+    add_options(p, PretrainConfig, skip=("objective",))
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the checkpoint")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(command_fn=cmd_pretrain)
+
+
+def _control_options(p: argparse.ArgumentParser) -> None:
+    from goalgebra.experiments.control import ControlConfig
+    from goalgebra.options import add_options
+
+    p.description = ("The faithful control study: the paper's encoder-decoder, fine-tuned as "
+                     "the paper does, in arms of pretraining x update x feedback. Resumes "
+                     "where it stopped.")
+    add_options(p, ControlConfig)
+    _value_options(p)
+    _executor_options(p)
+    p.add_argument("--out", default=os.path.join("runs", "control"), metavar="DIR",
+                   help="folder for the arms (default: runs/control)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(command_fn=cmd_control)
 
 
 def _baseline_options(p: argparse.ArgumentParser) -> None:
@@ -551,6 +612,10 @@ COMMANDS = {
                  "tasks in series", _baseline_options),
     "plot": ("figures of serial runs (zero-shot, steps per task), or a reproduce folder's "
              "figures, table and REPORT.md redrawn from its files", _plot_options),
+    "control": ("the faithful control study: does pretraining carry transfer in the paper's "
+                "model class", _control_options),
+    "pretrain": ("pretrain the encoder-decoder on English text (T5's or BART's objective)",
+                 _pretrain_options),
     "train-values": ("learn the 11 value functions with deep Q-learning", _train_values_options),
     "evaluate": ("success of composed policies over a set of tasks", _evaluate_options),
     "table": ("the paper's tables from runs", _table_options),

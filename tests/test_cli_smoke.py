@@ -99,9 +99,21 @@ def test_reproduce_with_every_preset_plans_and_reports(capsys, work, preset):
     goalgebra(capsys, "plot", out)
 
 
+def test_pretrain_and_the_control_study(capsys, work):
+    out = goalgebra(capsys, "pretrain", "--steps", "2", "--batch-size", "2", "--packages",
+                    "rich", "--sentences", "40", "--checkpoint-every", "1", "--out", "pre")
+    assert "pretrained (span) for 2 steps" in out and "40 sentences" in out
+    assert refused(capsys, "pretrain", "--noise", "1.5", "--out", "x").endswith("below 1")
+    out = goalgebra(capsys, "control", "--pretrainings", "random", "--updates", "reinforce",
+                    "--tasks", "2", "--trials", "1", "--max-steps", "1", "--check-every", "1",
+                    "--executor", "inline", "--quiet", "--out", "ctl")
+    assert "| random-reinforce-logic | 1 |" in out
+    assert "'pretrainings'" in refused(capsys, "control", "--pretrainings", "t5")
+
+
 def test_every_subcommand_is_smoke_tested():
     tested = {"train-values", "evaluate", "table", "parse", "finetune", "translate", "serial",
-              "plot", "follow", "baseline", "reproduce"}
+              "plot", "follow", "baseline", "reproduce", "pretrain", "control"}
     assert set(COMMANDS) == tested
 
 

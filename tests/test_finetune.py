@@ -106,3 +106,60 @@ def test_bad_settings_are_refused():
         FinetuneConfig(lr=-1.0)
     with pytest.raises(ValueError, match="'frozen'"):
         FinetuneConfig(frozen="everything")
+
+
+# --- the faithful control's settings ------------------------------------------------------
+
+
+def _all_fail_step(tokenizer, on_equal: str):
+    """A step where every sample is wrong (the truth is one no sample can be: a single
+    allowed token would be needed), the expression sampled and its log-probability before
+    and after."""
+    import numpy as np
+
+    from goalgebra.core.rollout import RoomBatch
+
+    tr = Seq2SeqTranslator(tiny_bert(tokenizer), tokenizer, Seq2SeqConfig())
+    config = FinetuneConfig(samples=4, lr=1e-2, entropy_bonus=0.0, frozen="none",
+                            on_equal=on_equal)
+    optimizer = make_optimizer(tr, config)
+    gen = torch.Generator().manual_seed(0)
+    seqs = tr.sample(MISSION, 4, generator=torch.Generator().manual_seed(0))
+    before = tr.log_prob(MISSION, seqs)[0].detach()
+    # "pickup_box and pickup_key" holds no object: every sampled reading of it is wrong
+    made = train_step(tr, optimizer, MISSION, "pickup_box and pickup_key", ExactValues(),
+                      config, np.random.default_rng(0), gen, RoomBatch(1))
+    return made, before, tr.log_prob(MISSION, seqs)[0].detach()
+
+
+def test_push_updates_a_batch_whose_samples_all_failed_and_makes_them_less_likely(tokenizer):
+    made, before, after = _all_fail_step(tokenizer, "push")
+    assert made and float(after.sum()) < float(before.sum())
+    made, before, after = _all_fail_step(tokenizer, "skip")
+    assert not made and torch.equal(before, after)
+
+
+def test_babyai_wording_says_a_as_often_as_a_distractor_shares_the_kind():
+    import numpy as np
+
+    from goalgebra.translators.finetune import babyai_wording
+
+    rng = np.random.default_rng(0)
+    for distractors in (1, 4):
+        config = FinetuneConfig(wording="babyai", num_distractors=distractors)
+        said = [babyai_wording(MISSION, config, rng) for _ in range(20000)]
+        assert set(said) == {MISSION, "pick up a red ball"}
+        # by hand: each distractor is of the target's kind with probability 1/18
+        expected = 1 - (17 / 18) ** distractors
+        assert abs(said.count("pick up a red ball") / len(said) - expected) < 0.01
+    assert babyai_wording(MISSION, FinetuneConfig(), rng) == MISSION
+
+
+def test_dropout_acts_only_while_learning_and_only_where_asked(tokenizer):
+    for dropout in (False, True):
+        tr = Seq2SeqTranslator(tiny_bert(tokenizer), tokenizer, Seq2SeqConfig(dropout=dropout))
+        with tr.learning():
+            assert tr.model.training == dropout
+        assert not tr.model.training
+        greedy = [tr.translate(MISSION)[0] for _ in range(3)]
+        assert len(set(greedy)) == 1  # checks and translation see no dropout

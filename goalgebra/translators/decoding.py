@@ -10,6 +10,9 @@ their log-probabilities and entropies for reinforcement learning. The designs ar
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import torch
 
 from goalgebra.core.algebra import (
@@ -141,12 +144,13 @@ class AlgebraDecoder:
     ``prefix_scores(context, prefixes)`` (``[N, C]`` scores, with grad)."""
 
     default_frozen = "none"  # what fine-tuning leaves as initialised unless told otherwise
+    dropout = False  # whether the model's dropout acts while it learns (``learning``)
 
     def __init__(self, model, grammar: str = "conjunctive", well_formed: bool = False,
                  distinct: bool = False):
         if grammar not in GRAMMARS:
             raise TranslatorError(f"grammar must be one of {', '.join(GRAMMARS)}")
-        # Dropout off for good: the distribution sampled from must be the one updated.
+        # Dropout off but while learning, and only where asked (``learning``).
         self.model = model.eval()
         self.grammar, self.tokens = grammar, GRAMMARS[grammar]
         self.end = self.tokens.index(END)
@@ -198,6 +202,17 @@ class AlgebraDecoder:
             for p in self.model.get_decoder().get_input_embeddings().parameters():
                 p.requires_grad_(False)
         return [p for p in self.model.parameters() if p.requires_grad]
+
+    @contextlib.contextmanager
+    def learning(self) -> Iterator[None]:
+        """A training step's context: the model's dropout on where ``dropout`` (as in the
+        paper's fine-tuning of T5), else off (the distribution sampled from is then the one
+        updated); off again afterwards, for greedy checks and translation."""
+        self.model.train(self.dropout)
+        try:
+            yield
+        finally:
+            self.model.eval()
 
     @torch.no_grad()
     def sample(self, mission: str, n: int = 1, temperature: float = 1.0, greedy: bool = False,

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from goalgebra import storage
-from goalgebra.core.algebra import AlgebraError, Expr, equivalent, parse, truth_of
+from goalgebra.core.algebra import NUM_GOALS, AlgebraError, Expr, equivalent, parse, truth_of
 from goalgebra.core.env import DISTRACTORS
 from goalgebra.core.rollout import ROOMS, RoomBatch
 from goalgebra.options import setting, validate
@@ -72,8 +72,13 @@ class FinetuneConfig:
     rollouts: int = setting(50, "rollouts per env reward", minimum=1)
     num_distractors: int = setting(DISTRACTORS, "distractors in each room", minimum=0,
                                    flag="distractors")
-    on_equal: str = setting("entropy", "all rewards of a step equal: skip it, or (all failed) "
-                                       "an entropy step", choices=("skip", "entropy"))
+    on_equal: str = setting("entropy", "all rewards of a step equal: skip it, (all failed) an "
+                                       "entropy step, or push: the paper's reward-weighted "
+                                       "log-likelihood (no batch skipped)",
+                            choices=("skip", "entropy", "push"))
+    wording: str = setting("the", "missions trained on: the (one fitting object), or babyai "
+                                  "('a' in the share of rooms where a distractor fits too)",
+                           choices=("the", "babyai"))
     frozen: str = setting("default", "parameters kept as initialised (default: the design's "
                                      "choice, the encoder; for the paper's update none)",
                           choices=("default",) + FROZEN)
@@ -109,10 +114,30 @@ def solved(translator: AlgebraDecoder, mission: str, truth: str | Expr, values: 
     return wins >= needed, text, wins
 
 
+def babyai_wording(mission: str, config: FinetuneConfig, rng: np.random.Generator) -> str:
+    """The mission of one training room: with ``wording="babyai"``, "a" for "the" with the
+    probability that one of the room's distractors (each drawn from the 18 kinds) is of the
+    target's kind, as BabyAI words it then."""
+    if config.wording == "the" or not mission.startswith("pick up the "):
+        return mission
+    shared = 1 - (1 - 1 / NUM_GOALS) ** config.num_distractors
+    return "pick up a " + mission.removeprefix("pick up the ") if rng.random() < shared \
+        else mission
+
+
 def train_step(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, mission: str,
                truth: str | Expr, values: ValueFunctions, config: FinetuneConfig,
                rng: np.random.Generator, gen: torch.Generator, reward_rooms: RoomBatch) -> bool:
     """Sample, reward, update; returns whether an update was made."""
+    mission = babyai_wording(mission, config, rng)
+    with translator.learning():
+        return _update(translator, optimizer, mission, truth, values, config, rng, gen,
+                       reward_rooms)
+
+
+def _update(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, mission: str,
+            truth: str | Expr, values: ValueFunctions, config: FinetuneConfig,
+            rng: np.random.Generator, gen: torch.Generator, reward_rooms: RoomBatch) -> bool:
     if config.update == "paper":
         seqs = translator.sample(mission, 1, config.temperature, generator=gen)
     else:  # the passes that draw the samples also give their log-probabilities
@@ -123,6 +148,8 @@ def train_step(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, mis
     r = torch.tensor(rewards)
     if config.update == "paper":
         loss = -(r * translator.subword_log_prob(mission, seqs)).sum()
+    elif torch.all(r == r[0]) and config.on_equal == "push":  # the paper's loss, batched
+        loss = -(r * logp).mean() - config.entropy_bonus * entropy.mean()
     elif torch.all(r == r[0]):  # no advantage: nothing to learn from this batch ...
         if config.on_equal == "skip" or r[0] > 0:
             return False

@@ -32,6 +32,7 @@ from goalgebra.storage import CheckpointError
 from goalgebra.translators.decoding import AlgebraDecoder, TranslatorError
 from goalgebra.translators.phrase import PhraseConfig, PhraseTranslator
 from goalgebra.translators.pointer import READS, PointerConfig, PointerTranslator
+from goalgebra.translators.pretrain import load_weights
 from goalgebra.translators.seq2seq import Seq2SeqConfig, Seq2SeqTranslator, share_embeddings
 
 TranslatorConfig = PointerConfig | PhraseConfig | Seq2SeqConfig
@@ -90,14 +91,7 @@ def build_translator(config: TranslatorConfig) -> AlgebraDecoder:
 
 
 def _seq2seq(config: Seq2SeqConfig):
-    from transformers import (
-        AutoConfig,
-        AutoModelForSeq2SeqLM,
-        AutoTokenizer,
-        BertConfig,
-        EncoderDecoderConfig,
-        EncoderDecoderModel,
-    )
+    from transformers import AutoConfig, AutoModelForSeq2SeqLM, AutoTokenizer
 
     pretrained = config.init == "pretrained"
     if config.model != "minilm":  # any Hugging Face seq2seq model; t5-small is the paper's
@@ -107,7 +101,19 @@ def _seq2seq(config: Seq2SeqConfig):
                    AutoModelForSeq2SeqLM.from_config(AutoConfig.from_pretrained(name)),
                    f"model {name!r}")
         return model, tokenizer
-    path = minilm_path()  # both halves warm-started from MiniLM (cross-attention starts random)
+    model, tokenizer = minilm_encoder_decoder(pretrained)
+    if config.pretraining:
+        load_weights(model, config.pretraining)
+    return model, tokenizer
+
+
+def minilm_encoder_decoder(pretrained: bool = True):
+    """(model, tokenizer): an encoder-decoder with both halves warm-started from MiniLM (its
+    cross-attention starts random), or the same architecture at random; word embeddings
+    shared by encoder, decoder and LM head as in T5."""
+    from transformers import AutoTokenizer, BertConfig, EncoderDecoderConfig, EncoderDecoderModel
+
+    path = minilm_path()
     tokenizer = hf(lambda: AutoTokenizer.from_pretrained(path), "the MiniLM tokenizer")
 
     def random_model():

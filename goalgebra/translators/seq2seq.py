@@ -47,13 +47,19 @@ class Seq2SeqConfig:
                                    "(t5-small: the paper's)")
     init: str = setting("pretrained", "pretrained weights or the same architecture at "
                                       "random", choices=INITS)
+    pretraining: str = setting("", "a folder of `goalgebra pretrain` to start from (its weights "
+                                   "replace MiniLM's; empty: MiniLM alone)")
     grammar: str = setting("conjunctive", "algebra tokens decoded", choices=tuple(GRAMMARS))
     well_formed: bool = setting(True, "decode only prefixes of well-formed expressions "
                                       "(the paper: all tokens, invalid ones rewarded -1)")
     distinct: bool = setting(False, "decoding forbids a repeated operand (x and x)")
+    dropout: bool = setting(False, "the model's dropout (0.1) acts while it learns, as in the "
+                                   "paper's fine-tuning")
 
     def __post_init__(self):
         validate(self)
+        if self.pretraining and (self.model != "minilm" or self.init != "pretrained"):
+            raise ValueError("setting 'pretraining' needs model minilm and init pretrained")
 
 
 def share_embeddings(net, tokenizer) -> None:
@@ -124,6 +130,7 @@ class Seq2SeqTranslator(AlgebraDecoder):
         super().__init__(model, config.grammar, well_formed=config.well_formed,
                          distinct=config.distinct)
         self.config, self.tokenizer = config, tokenizer
+        self.dropout = config.dropout
         self.vocab = AlgebraVocabulary.build(tokenizer, config.grammar)
         self.start = model.config.decoder_start_token_id
         if self.start is None:
