@@ -29,6 +29,12 @@ def test_every_arm_is_the_paper_made_faithful():
         assert f.check_every == 10 and f.max_steps == 400
 
 
+def test_free_decoding_arms_have_their_own_names():
+    grid = arms(ControlConfig(pretrainings=["minilm"], updates=["paper"], well_formed=False))
+    assert list(grid) == ["minilm-paper-logic-free"]
+    assert not grid["minilm-paper-logic-free"].translator.well_formed
+
+
 def test_bad_arms_are_refused():
     with pytest.raises(ValueError, match="'pretrainings'.*'t5'"):
         ControlConfig(pretrainings=["t5"])

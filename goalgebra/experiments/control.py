@@ -14,7 +14,9 @@ whose samples all failed is pushed down, as the paper's loss does), AdamW 1e-4, 
   ``reinforce`` (8 samples, batch-normalised advantage);
 - feedback: ``logic`` or ``env``.
 
-Each arm is a ``serial`` run folder ``OUT/<pretraining>-<update>-<feedback>``; ``CONTROL.md``
+Decoding is constrained to well-formed prefixes, or (``well_formed=False``) free over the
+algebra tokens as the paper's, an invalid expression rewarded -1. Each arm is a ``serial``
+run folder ``OUT/<pretraining>-<update>-<feedback>``; ``CONTROL.md``
 and ``control.csv`` hold the table: task-1 steps, the reductions for task 2 and the last task
 with 95% bootstrap intervals, later tasks solved at step 0, and retention (a solved mission
 read right after the next task).
@@ -55,6 +57,8 @@ class ControlConfig:
     check_every: int = setting(10, "steps between solved checks (the paper: 100)", minimum=1)
     max_steps: int = setting(400, "steps a task at most", minimum=1)
     num_distractors: int = setting(1, "distractors in each room", minimum=0, flag="distractors")
+    well_formed: bool = setting(True, "decode only prefixes of well-formed expressions; "
+                                      "--no-well-formed: freely, as the paper (invalid: -1)")
     pretrained: str = setting(os.path.join("runs", "pretrained"), "folder holding the "
                               "`goalgebra pretrain` checkpoints span/ and denoise/")
     seed: int = setting(0, "random seed", minimum=0)
@@ -74,6 +78,7 @@ def arm(config: ControlConfig, pretraining: str, update: str, feedback: str) -> 
     """The serial configuration of one arm."""
     translator = Seq2SeqConfig(
         init="random" if pretraining == "random" else "pretrained", dropout=True,
+        well_formed=config.well_formed,
         pretraining=os.path.join(config.pretrained, pretraining)
         if pretraining in OBJECTIVES else "")
     tune = FinetuneConfig(feedback=feedback, update=UPDATES[update], lr=1e-4,
@@ -86,7 +91,9 @@ def arm(config: ControlConfig, pretraining: str, update: str, feedback: str) -> 
 
 
 def arms(config: ControlConfig) -> dict[str, SerialConfig]:
-    return {f"{p}-{u}-{f}": arm(config, p, u, f) for p in config.pretrainings
+    """Each arm by name: ``<pretraining>-<update>-<feedback>``, ``-free`` for free decoding."""
+    free = "" if config.well_formed else "-free"
+    return {f"{p}-{u}-{f}{free}": arm(config, p, u, f) for p in config.pretrainings
             for u in config.updates for f in config.feedbacks}
 
 
