@@ -47,6 +47,7 @@ def fake_trial(index: int, steps: list[int], reads_after: list[set[str]]) -> dic
     order = list(CONJUNCTIONS[:3])
     reads = [[t in right for t in CONJUNCTIONS] for right in [set()] + reads_after]
     return {"trial": index, "seed": index, "order": order, "steps": steps,
+            "distinct_readings": [1, 1 + index, 2, 18],
             "solved": [s < 300 for s in steps], "updates": steps, "env_steps": [0, 0, 0],
             "wall_s": [0, 0, 0], "zero_shot": reads, "other_wordings": [], "synonyms": []}
 
@@ -79,7 +80,9 @@ def test_the_table_holds_every_arm_with_trials(tmp_path):
     assert by_arm["random-reinforce-logic"][3] == "0"  # no fewer steps
     assert float(by_arm["minilm-reinforce-logic"][3]) == pytest.approx(0.8)  # 1 - 20/100
     assert float(by_arm["minilm-reinforce-logic"][6]) == pytest.approx(1.0)  # 1 - 0/100
-    assert "| minilm-reinforce-logic | 2 | 100 | 80%" in (tmp_path / "CONTROL.md").read_text()
+    table = (tmp_path / "CONTROL.md").read_text()
+    assert "| minilm-reinforce-logic | 2 | 100 | 80%" in table
+    assert table.rstrip().endswith("| 1.5, 18.0 |")  # trials' 1 and 2 after task 1
 
 
 def test_an_arm_needs_its_pretraining_finished(tmp_path):

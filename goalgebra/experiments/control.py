@@ -128,7 +128,14 @@ def run_control(config: ControlConfig, out: str, values: str = "exact",
 
 COLUMNS = ("arm", "trials", "task1_steps", "task2_reduction", "task2_low", "task2_high",
            "last_reduction", "last_low", "last_high", "solved_at_zero_later", "capped",
-           "retention")
+           "retention", "distinct_after_task1", "distinct_at_end")
+
+
+def distinct(records: list[dict], after: int) -> float:
+    """Mean over trials of the distinct greedy readings of the 18 missions after task
+    ``after`` (-1: the last); 1 is one output for every mission."""
+    counts = [r["distinct_readings"][after] for r in records if r.get("distinct_readings")]
+    return float(np.mean(counts)) if counts else float("nan")
 
 
 def write_table(config: ControlConfig, out: str) -> str:
@@ -144,7 +151,9 @@ def write_table(config: ControlConfig, out: str) -> str:
                      "task2_high": row["task2_ci"][1], "last_reduction": row["last_reduction"],
                      "last_low": row["last_ci"][0], "last_high": row["last_ci"][1],
                      "solved_at_zero_later": row["solved_at_zero_later"],
-                     "capped": row["capped"], "retention": retention(load_trials(folder))})
+                     "capped": row["capped"], "retention": retention(load_trials(folder)),
+                     "distinct_after_task1": distinct(load_trials(folder), 1),
+                     "distinct_at_end": distinct(load_trials(folder), -1)})
     lines = [",".join(COLUMNS)] + [",".join(f"{r[c]:.4g}" if isinstance(r[c], float) else
                                             str(r[c]) for c in COLUMNS) for r in rows]
     storage.write_atomic(os.path.join(out, "control.csv"), "\n".join(lines) + "\n")
@@ -158,13 +167,15 @@ def write_table(config: ControlConfig, out: str) -> str:
           f"{config.check_every} steps, cap {config.max_steps}, {config.num_distractors} "
           "distractor(s)", "",
           "| arm | trials | task-1 steps | task 2 fewer steps [95% CI] | last task [95% CI] | "
-          "later solved at 0 | capped | retention |", "|---|---|---|---|---|---|---|---|"]
+          "later solved at 0 | capped | retention | distinct readings of the 18: after task 1, "
+          "at the end |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['arm']} | {r['trials']} | {r['task1_steps']:.0f} | "
                   f"{pct(r['task2_reduction'], r['task2_low'], r['task2_high'])} | "
                   f"{pct(r['last_reduction'], r['last_low'], r['last_high'])} | "
                   f"{share(r['solved_at_zero_later'])} | {share(r['capped'])} | "
-                  f"{share(r['retention'])} |")
+                  f"{share(r['retention'])} | {r['distinct_after_task1']:.1f}, "
+                  f"{r['distinct_at_end']:.1f} |")
     path = os.path.join(out, "CONTROL.md")
     storage.write_atomic(path, "\n".join(md) + "\n")
     return path

@@ -92,11 +92,17 @@ PRESETS: dict[str, SerialConfig] = {
 }
 
 
-def accuracy(translator: AlgebraDecoder, missions: list[str], truths: list[str]) -> list[bool]:
-    """Whether the greedy expression of each mission has the true goal set."""
+def readings(translator: AlgebraDecoder, missions: list[str]) -> list[str]:
+    """The greedy expression of each mission."""
+    return [translator.to_text(translator.sample(m, greedy=True)[0]) for m in missions]
+
+
+def accuracy(translator: AlgebraDecoder, missions: list[str], truths: list[str],
+             texts: list[str] | None = None) -> list[bool]:
+    """Whether the greedy expression of each mission (``texts``, when already read) has the
+    true goal set."""
     out = []
-    for mission, truth in zip(missions, truths, strict=True):
-        text = translator.to_text(translator.sample(mission, greedy=True)[0])
+    for text, truth in zip(texts or readings(translator, missions), truths, strict=True):
         try:
             out.append(equivalent(parse(text), truth))
         except ValueError:
@@ -124,9 +130,14 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
               "solved": [], "updates": [], "env_steps": [], "wall_s": [],
               **{name: [] for name in reads}}
 
+    record["distinct_readings"] = []  # of the 18 missions: 1 means one output for them all
+
     def read_all() -> None:
         for name, (missions, truths) in reads.items():
-            record[name].append(accuracy(translator, missions, truths))
+            texts = readings(translator, missions)
+            record[name].append(accuracy(translator, missions, truths, texts))
+            if name == "zero_shot":
+                record["distinct_readings"].append(len(set(texts)))
 
     read_all()
     for k, (mission, task) in enumerate(series):
