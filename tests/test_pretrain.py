@@ -46,6 +46,14 @@ def test_corrupted_spans_hide_about_the_asked_share_in_disjoint_spans(seed):
     assert all(a[1] < b[0] for a, b in zip(spans, spans[1:], strict=False))  # gaps between
 
 
+def test_a_lone_span_falls_anywhere_but_the_first_subword():
+    """One span in ten subwords: its start takes every position 1..8 (2 hidden), not only the
+    tail (T5's partition ends on noise, which on one sentence would always hide its end)."""
+    rng = np.random.default_rng(0)
+    starts = {corrupted_spans(10, 0.2, 3.0, rng)[0][0] for _ in range(400)}
+    assert starts == set(range(1, 9))
+
+
 def test_span_corruption_and_infilling_examples_by_hand(tokenizer):
     special = special_ids(tokenizer)
     ids = list(range(2000, 2010))  # ten subwords
