@@ -194,6 +194,10 @@ def test_pretraining_resumes_after_an_interruption_as_if_never_stopped(tokenizer
     for (name, a), b in zip(whole.state_dict().items(), resumed.state_dict().values(),
                             strict=True):
         assert torch.allclose(a, b, atol=1e-6), name
+    # asked for fewer steps than done: finished at that length, as its metadata says
+    meta = pretrain(toy_config("span", steps=5, checkpoint_every=2), str(tmp_path / "cut"),
+                    tiny_bert(tokenizer), tokenizer, corpus, log=lambda _: None)
+    assert read(str(tmp_path / "cut"))[1]["config"]["steps"] == 5 and meta["step"] == 6
     with pytest.raises(TranslatorError, match="another config or corpus"):
         pretrain(toy_config("denoise", steps=8), str(tmp_path / "cut"), tiny_bert(tokenizer),
                  tokenizer, corpus, log=lambda _: None)

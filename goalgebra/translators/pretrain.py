@@ -299,6 +299,9 @@ def pretrain(config: PretrainConfig, out: str, model, tokenizer,
     if storage.has_version(out):
         meta = resume(out, config, source, model, optimizer)
         log(f"resuming {out} at step {meta['step']:,}")
+        asked, meta["config"] = meta["config"]["steps"], asdict(config)  # steps may change
+        if meta["step"] >= config.steps and asked != config.steps:
+            save(out, model, optimizer, meta)  # a run cut short: finished at this length
     model.train()  # dropout on, as in T5's and BART's pretraining
     started, window = time.perf_counter(), []
     for step in range(meta["step"], config.steps):
