@@ -62,6 +62,17 @@ def test_the_study_scripts_run(tiny_values, tmp_path):
            "--max-steps", "50", "--workers", "1", "--out", str(tmp_path / "sweep"))
 
 
+@pytest.mark.slow
+def test_the_pretrained_reading_runs(tmp_path):
+    from goalgebra.cli import main
+
+    folder = str(tmp_path / "denoise")
+    assert main(["pretrain", "--objective", "denoise", "--steps", "1", "--batch-size", "2",
+                 "--packages", "rich", "--sentences", "20", "--quiet", "--out", folder]) == 0
+    text = script("pretrained_reading.py", folder)
+    assert "| MiniLM alone | well-formed |" in text and "| denoise | free |" in text
+
+
 def test_every_script_is_run_here():
     source = Path(__file__).read_text()
     scripts = {p.name for p in (ROOT / "benchmarks").glob("*.py")}
