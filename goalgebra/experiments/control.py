@@ -57,6 +57,7 @@ class ControlConfig:
     check_every: int = setting(10, "steps between solved checks (the paper: 100)", minimum=1)
     max_steps: int = setting(400, "steps a task at most", minimum=1)
     num_distractors: int = setting(1, "distractors in each room", minimum=0, flag="distractors")
+    lr: float = setting(1e-4, "AdamW learning rate (the paper's: 1e-4)", above=0)
     well_formed: bool = setting(True, "decode only prefixes of well-formed expressions; "
                                       "--no-well-formed: freely, as the paper (invalid: -1)")
     pretrained: str = setting(os.path.join("runs", "pretrained"), "folder holding the "
@@ -81,7 +82,7 @@ def arm(config: ControlConfig, pretraining: str, update: str, feedback: str) -> 
         well_formed=config.well_formed,
         pretraining=os.path.join(config.pretrained, pretraining)
         if pretraining in OBJECTIVES else "")
-    tune = FinetuneConfig(feedback=feedback, update=UPDATES[update], lr=1e-4,
+    tune = FinetuneConfig(feedback=feedback, update=UPDATES[update], lr=config.lr,
                           entropy_bonus=0.01, check_every=config.check_every,
                           solved_by="rollouts", check_episodes=CHECK_EPISODES,
                           max_steps=config.max_steps, frozen="none", on_equal="push",
