@@ -14,6 +14,8 @@ import argparse
 import collections
 import os
 
+import torch
+
 from goalgebra.core.algebra import CONJUNCTIONS, AlgebraError, equivalent, mission_of, parse
 from goalgebra.translators.models import build_translator
 from goalgebra.translators.seq2seq import Seq2SeqConfig
@@ -21,6 +23,7 @@ from goalgebra.translators.seq2seq import Seq2SeqConfig
 
 def reading(config: Seq2SeqConfig) -> tuple[int, int, str]:
     """(right of 18, distinct readings, the commonest reading and its count)."""
+    torch.manual_seed(0)  # MiniLM leaves the cross-attention random: the same draw each time
     translator = build_translator(config)
     texts = [translator.translate(mission_of(t))[0] for t in CONJUNCTIONS]
 
