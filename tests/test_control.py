@@ -82,7 +82,8 @@ def test_the_table_holds_every_arm_with_trials(tmp_path):
     assert float(by_arm["minilm-reinforce-logic"][6]) == pytest.approx(1.0)  # 1 - 0/100
     table = (tmp_path / "CONTROL.md").read_text()
     assert "| minilm-reinforce-logic | 2 | 100 | 80%" in table
-    assert table.rstrip().endswith("| 1.5, 18.0 |")  # trials' 1 and 2 after task 1
+    # distinct readings: trials' 1 and 2 after task 1; read right: 0 at step 0, 1 at the end
+    assert table.rstrip().endswith("| 1.5, 18.0 | 0.0, 1.0 |")
 
 
 def test_an_arm_needs_its_pretraining_finished(tmp_path):

@@ -129,7 +129,14 @@ def run_control(config: ControlConfig, out: str, values: str = "exact",
 
 COLUMNS = ("arm", "trials", "task1_steps", "task2_reduction", "task2_low", "task2_high",
            "last_reduction", "last_low", "last_high", "solved_at_zero_later", "capped",
-           "retention", "distinct_after_task1", "distinct_at_end")
+           "retention", "distinct_after_task1", "distinct_at_end", "read_at_start",
+           "read_at_end")
+
+
+def read_right(records: list[dict], after: int) -> float:
+    """Mean over trials of the 18 missions read right (greedy, the true goal set) after task
+    ``after`` (0: before any fine-tuning; -1: the last)."""
+    return float(np.mean([sum(r["zero_shot"][after]) for r in records]))
 
 
 def distinct(records: list[dict], after: int) -> float:
@@ -154,7 +161,9 @@ def write_table(config: ControlConfig, out: str) -> str:
                      "solved_at_zero_later": row["solved_at_zero_later"],
                      "capped": row["capped"], "retention": retention(load_trials(folder)),
                      "distinct_after_task1": distinct(load_trials(folder), 1),
-                     "distinct_at_end": distinct(load_trials(folder), -1)})
+                     "distinct_at_end": distinct(load_trials(folder), -1),
+                     "read_at_start": read_right(load_trials(folder), 0),
+                     "read_at_end": read_right(load_trials(folder), -1)})
     lines = [",".join(COLUMNS)] + [",".join(f"{r[c]:.4g}" if isinstance(r[c], float) else
                                             str(r[c]) for c in COLUMNS) for r in rows]
     storage.write_atomic(os.path.join(out, "control.csv"), "\n".join(lines) + "\n")
@@ -169,14 +178,16 @@ def write_table(config: ControlConfig, out: str) -> str:
           "distractor(s)", "",
           "| arm | trials | task-1 steps | task 2 fewer steps [95% CI] | last task [95% CI] | "
           "later solved at 0 | capped | retention | distinct readings of the 18: after task 1, "
-          "at the end |", "|---|---|---|---|---|---|---|---|---|"]
+          "at the end | read right of 18: at step 0, at the end |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['arm']} | {r['trials']} | {r['task1_steps']:.0f} | "
                   f"{pct(r['task2_reduction'], r['task2_low'], r['task2_high'])} | "
                   f"{pct(r['last_reduction'], r['last_low'], r['last_high'])} | "
                   f"{share(r['solved_at_zero_later'])} | {share(r['capped'])} | "
                   f"{share(r['retention'])} | {r['distinct_after_task1']:.1f}, "
-                  f"{r['distinct_at_end']:.1f} |")
+                  f"{r['distinct_at_end']:.1f} | {r['read_at_start']:.1f}, "
+                  f"{r['read_at_end']:.1f} |")
     path = os.path.join(out, "CONTROL.md")
     storage.write_atomic(path, "\n".join(md) + "\n")
     return path
