@@ -364,6 +364,7 @@ def cmd_pretrain(args) -> None:
     from goalgebra.translators.pretrain import make_config, pretrain
 
     given = overrides(args, type(make_config()))
+    given.pop("objective", None)  # the preset named by --objective holds it
     config = make_config(args.objective, **given)
     model, tokenizer = minilm_encoder_decoder(pretrained=True)
     meta = pretrain(config, args.out, model, tokenizer, log=_quiet(args))
@@ -472,9 +473,10 @@ def _pretrain_options(p: argparse.ArgumentParser) -> None:
     p.description = ("Pretrain the encoder-decoder (MiniLM in both halves) on English "
                      "docstrings of installed packages, as T5 or BART, for seq2seq's "
                      "--pretraining. Resumes where it stopped.")
-    p.add_argument("--objective", default="span", choices=OBJECTIVES,
-                   help="span: T5's span corruption; denoise: BART's text infilling, the "
-                        "whole sentence back (default: span; each has its preset)")
+    p.add_argument("--objective", default="denoise", choices=OBJECTIVES,
+                   help="denoise: BART's text infilling, the whole sentence back (measured "
+                        "best); span: T5's span corruption (default: denoise; each has its "
+                        "preset)")
     add_options(p, PretrainConfig, skip=("objective",))
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the checkpoint")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -102,7 +102,7 @@ def test_reproduce_with_every_preset_plans_and_reports(capsys, work, preset):
 def test_pretrain_and_the_control_study(capsys, work):
     out = goalgebra(capsys, "pretrain", "--steps", "2", "--batch-size", "2", "--packages",
                     "rich", "--sentences", "40", "--checkpoint-every", "1", "--out", "pre")
-    assert "pretrained (span) for 2 steps" in out and "40 sentences" in out
+    assert "pretrained (denoise) for 2 steps" in out and "40 sentences" in out
     assert refused(capsys, "pretrain", "--noise", "1.5", "--out", "x").endswith("below 1")
     out = goalgebra(capsys, "control", "--pretrainings", "random", "--updates", "reinforce",
                     "--tasks", "2", "--trials", "1", "--max-steps", "1", "--check-every", "1",

@@ -24,9 +24,9 @@ def test_every_arm_is_the_paper_made_faithful():
                                  if pretraining in ("span", "denoise") else "")
         assert f.frozen == "none" and f.on_equal == "push" and f.wording == "babyai"
         assert f.update == ("paper" if update == "paper" else "default")
-        assert f.feedback == feedback and f.lr == 1e-4
+        assert f.feedback == feedback and f.lr == 1e-5
         assert (f.solved_by, f.check_episodes, f.solved_successes) == ("rollouts", 100, 95)
-        assert f.check_every == 10 and f.max_steps == 400
+        assert f.check_every == 10 and f.max_steps == 300
 
 
 def test_free_decoding_arms_have_their_own_names():
@@ -62,7 +62,7 @@ def test_retention_by_hand():
 
 
 def test_the_table_holds_every_arm_with_trials(tmp_path):
-    config = ControlConfig(pretrainings=["random", "minilm"], updates=["reinforce"], tasks=3)
+    config = ControlConfig(pretrainings=["random", "minilm"], updates=["reinforce"])
     grid = arms(config)
     a = CONJUNCTIONS[0]
     for name, steps in (("random-reinforce-logic", [100, 100, 100]),

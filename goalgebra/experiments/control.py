@@ -4,8 +4,8 @@ learn a new mission in fewer steps once it has learned one, and what carries tha
 Every arm is the paper's model class (an encoder-decoder that generates the algebra tokens; no
 pointer, copy head or grammar) made faithful to the paper: the whole model fine-tuned, dropout
 on while it learns, BabyAI's "a"/"the" wording, no batch skipped (``on_equal="push"``: a batch
-whose samples all failed is pushed down, as the paper's loss does), AdamW 1e-4, solved at
->= 95 of 100 greedy rollouts. The arms vary
+whose samples all failed is pushed down, as the paper's loss does), solved at >= 95 of 100
+greedy rollouts; AdamW at 1e-5 (the paper's 1e-4 is ``lr=1e-4``, measured worse). The arms vary
 
 - pretraining: ``random`` (the architecture at random), ``minilm`` (both halves warm-started
   from all-MiniLM-L6-v2, cross-attention random), ``span`` and ``denoise`` (that, then the
@@ -52,12 +52,14 @@ class ControlConfig:
                                  factory=lambda: list(UPDATES))
     feedbacks: list[str] = setting(help="arms' feedback: logic, env",
                                    factory=lambda: ["logic"])
-    tasks: int = setting(4, "tasks in series a trial", minimum=2)
+    tasks: int = setting(3, "tasks in series a trial", minimum=2)
     trials: int = setting(3, "trials an arm", minimum=1)
     check_every: int = setting(10, "steps between solved checks (the paper: 100)", minimum=1)
-    max_steps: int = setting(400, "steps a task at most", minimum=1)
+    max_steps: int = setting(300, "steps a task at most", minimum=1)
     num_distractors: int = setting(1, "distractors in each room", minimum=0, flag="distractors")
-    lr: float = setting(1e-4, "AdamW learning rate (the paper's: 1e-4)", above=0)
+    # 1e-5, not the paper's 1e-4: at 1e-4 fine-tuning the whole model collapsed the
+    # denoise-pretrained reading to one output in 10-30 steps (benchmarks/RESULTS.md)
+    lr: float = setting(1e-5, "AdamW learning rate (the paper's: 1e-4)", above=0)
     well_formed: bool = setting(True, "decode only prefixes of well-formed expressions; "
                                       "--no-well-formed: freely, as the paper (invalid: -1)")
     pretrained: str = setting(os.path.join("runs", "pretrained"), "folder holding the "

@@ -21,8 +21,8 @@ The result is a checkpoint folder (``goalgebra.storage``): the model's weights, 
 the step reached and the corpus's checksum, saved every ``checkpoint_every`` steps; a run
 resumes from its last version, drawing the same batches (batch ``t`` is seeded by ``t``).
 
-    goalgebra pretrain --objective span --steps 2000 --out runs/pretrained/span
-    Seq2SeqConfig(pretraining="runs/pretrained/span")   # the translator starts from it
+    goalgebra pretrain --objective denoise --out runs/pretrained/denoise
+    Seq2SeqConfig(pretraining="runs/pretrained/denoise")   # the translator starts from it
 """
 
 from __future__ import annotations
@@ -65,12 +65,13 @@ SENTINELS = 100  # T5 has 100; MiniLM's vocabulary gives [unused0] ... [unused99
 class PretrainConfig:
     """How the encoder-decoder is pretrained (``PRESETS``: one per objective)."""
 
-    objective: str = setting("span", "span: T5's span corruption; denoise: BART's text "
-                                     "infilling (the whole sentence back)", choices=OBJECTIVES)
-    steps: int = setting(2000, "optimizer steps", minimum=1)
+    objective: str = setting("denoise", "span: T5's span corruption; denoise: BART's text "
+                                        "infilling (the whole sentence back)",
+                             choices=OBJECTIVES)
+    steps: int = setting(300, "optimizer steps", minimum=1)
     batch_size: int = setting(32, "sentences a step", minimum=1)
     lr: float = setting(3e-4, "AdamW learning rate", above=0)
-    noise: float = setting(0.15, "share of subwords corrupted", above=0)
+    noise: float = setting(0.3, "share of subwords corrupted", above=0)
     mean_span: float = setting(3.0, "mean length of a corrupted span", minimum=1)
     max_subwords: int = setting(48, "sentences cut to this many subwords", minimum=4)
     sentences: int = setting(50000, "corpus sentences at most", minimum=1)
@@ -86,12 +87,14 @@ class PretrainConfig:
 
 
 PRESETS: dict[str, PretrainConfig] = {
-    "span": PretrainConfig(),  # T5's 15% in spans of mean length 3
-    "denoise": PretrainConfig(objective="denoise", noise=0.3),  # BART's 30%
+    # the default: after 300 steps it reads 8 of 18 missions before any fine-tuning, where span
+    # corruption after 400 reads none (benchmarks/RESULTS.md)
+    "denoise": PretrainConfig(),  # BART's 30%
+    "span": PretrainConfig(objective="span", noise=0.15, steps=400),  # T5's 15%, spans of 3
 }
 
 
-def make_config(preset: str = "span", **fields) -> PretrainConfig:
+def make_config(preset: str = "denoise", **fields) -> PretrainConfig:
     return from_preset(PRESETS, preset, **fields)
 
 
