@@ -160,12 +160,13 @@ def test_the_loss_of_a_batch_is_cross_entropy_by_hand(tokenizer):
     special = special_ids(tokenizer)
     encoded = [tokenizer(s, add_special_tokens=False)["input_ids"] for s in TOY]
     inputs = batch(encoded, 0, make_config("span", batch_size=3), special)
-    logits = model(input_ids=inputs["input_ids"], attention_mask=inputs["attention_mask"],
-                   decoder_input_ids=inputs["decoder_input_ids"],
-                   decoder_attention_mask=inputs["decoder_attention_mask"]).logits
+    with torch.no_grad():
+        logits = model(input_ids=inputs["input_ids"], attention_mask=inputs["attention_mask"],
+                       decoder_input_ids=inputs["decoder_input_ids"],
+                       decoder_attention_mask=inputs["decoder_attention_mask"]).logits
     terms = [-torch.log_softmax(logits[i, t], -1)[y] for i in range(3)
              for t, y in enumerate(inputs["labels"][i].tolist()) if y != -100]
-    assert loss_of(model, inputs).item() == pytest.approx(float(sum(terms) / len(terms)),
+    assert loss_of(model, inputs).detach().item() == pytest.approx(float(sum(terms) / len(terms)),
                                                           rel=1e-5)
     # the decoder reads the start token then the target, shifted by one
     first = inputs["labels"][0]

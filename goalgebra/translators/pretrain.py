@@ -298,7 +298,10 @@ def pretrain(config: PretrainConfig, out: str, model, tokenizer,
     special = special_ids(tokenizer)
     encoded = [ids[:config.max_subwords] for ids in
                tokenizer(sentences, add_special_tokens=False)["input_ids"] if len(ids) >= 4]
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, fused=True)
+    try:  # the fused kernel (torch >= 2.4 on a CPU) is several times faster
+        optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, fused=True)
+    except (RuntimeError, ValueError):
+        optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr)
     meta = {"config": asdict(config), "corpus": source, "step": 0, "losses": [],
             "seconds": 0.0, "provenance": storage.provenance()}
     if storage.has_version(out):
