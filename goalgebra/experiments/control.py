@@ -153,7 +153,8 @@ def write_table(config: ControlConfig, out: str) -> str:
     rows = []
     for name in arms(config):
         folder = os.path.join(out, name)
-        if not load_trials(folder):
+        records = load_trials(folder)
+        if not records:
             continue
         row = transfer_row(folder)
         rows.append({"arm": name, "trials": row["trials"], "task1_steps": row["task1_steps"],
@@ -161,11 +162,11 @@ def write_table(config: ControlConfig, out: str) -> str:
                      "task2_high": row["task2_ci"][1], "last_reduction": row["last_reduction"],
                      "last_low": row["last_ci"][0], "last_high": row["last_ci"][1],
                      "solved_at_zero_later": row["solved_at_zero_later"],
-                     "capped": row["capped"], "retention": retention(load_trials(folder)),
-                     "distinct_after_task1": distinct(load_trials(folder), 1),
-                     "distinct_at_end": distinct(load_trials(folder), -1),
-                     "read_at_start": read_right(load_trials(folder), 0),
-                     "read_at_end": read_right(load_trials(folder), -1)})
+                     "capped": row["capped"], "retention": retention(records),
+                     "distinct_after_task1": distinct(records, 1),
+                     "distinct_at_end": distinct(records, -1),
+                     "read_at_start": read_right(records, 0),
+                     "read_at_end": read_right(records, -1)})
     lines = [",".join(COLUMNS)] + [",".join(f"{r[c]:.4g}" if isinstance(r[c], float) else
                                             str(r[c]) for c in COLUMNS) for r in rows]
     storage.write_atomic(os.path.join(out, "control.csv"), "\n".join(lines) + "\n")
