@@ -1,11 +1,13 @@
-"""Environment and composed-policy rollout throughput, on one core.
+"""Room stepping and composed-policy rollout throughput on one core, the batched room engine
+(``RoomBatch``) side by side with minigrid-built rooms.
 
-    .venv/bin/python benchmarks/bench_env.py [--repeats 5] [--steps 20000] [--run DIR]
+    .venv/bin/python benchmarks/bench_env.py [--repeats 5] [--steps 100000] [--run DIR]
 
-Prints a Markdown table of median env steps per second (episode resets included: with the
-exact policy episodes last ~5 steps, so room generation counts). With ``--run`` (a
-train-values folder) also the learned composed policy, evaluating the goals present in each
-room (the default) and, for comparison, all 18 goals.
+Prints a Markdown table of median env steps per second (episode resets included: with a
+composed policy episodes last ~5 steps, so drawing rooms counts) and of the time of a 50-rollout
+env reward. "minigrid rooms" is the batch as it was before the engine: one ``PickUpObjEnv``
+per room, reset and stepped by minigrid. With ``--run`` (a train-values folder) also the learned
+composed policy. Ratios are of medians from this one run.
 """
 
 from __future__ import annotations
@@ -23,14 +25,40 @@ import goalgebra  # noqa: F401  (registers the environments)
 from goalgebra.core.algebra import CONJUNCTIONS
 from goalgebra.core.env import PickUpObjEnv
 from goalgebra.core.rollout import RoomBatch
+from goalgebra.translators.feedback import env_reward
 from goalgebra.values.compose import ComposedPolicy
 from goalgebra.values.dqn_run import values_of
 from goalgebra.values.exact import ExactValues
 
 
-def random_steps(env, steps: int, seed: int = 0) -> float:
-    rng = np.random.default_rng(seed)
-    env.reset(seed=seed)
+class MinigridRooms(RoomBatch):
+    """The reference: the same batch interface over minigrid-built ``PickUpObjEnv`` rooms."""
+
+    def __init__(self, num_envs: int, **room):
+        super().__init__(num_envs, **room)
+        self.envs = [PickUpObjEnv(**room) for _ in range(num_envs)]
+
+    def reset_room(self, slot, seed, task=None):
+        obs, info = self.envs[slot].reset(seed=seed, options=None if task is None
+                                          else {"task": task})
+        self.obs[slot], self.present[slot], self.steps[slot] = obs, info["goals_present"], 0
+
+    def step(self, slots, actions):
+        n = len(slots)
+        next_obs = np.empty((n, *self.obs.shape[1:]), dtype=np.uint8)
+        reached, ended, success = np.full(n, -1), np.zeros(n, bool), np.zeros(n, bool)
+        for k, (slot, action) in enumerate(zip(slots.tolist(), actions.tolist(), strict=True)):
+            o, _, terminated, truncated, info = self.envs[slot].step(action)
+            next_obs[k], reached[k], success[k] = o, info["goal"], info["success"]
+            ended[k] = terminated or truncated
+        self.obs[slots] = next_obs
+        self.steps[slots] += 1
+        return next_obs, reached, ended, success
+
+
+def single_env(env, steps: int) -> float:
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
     start = time.perf_counter()
     for _ in range(steps):
         _, _, terminated, truncated, _ = env.step(int(rng.integers(7)))
@@ -39,64 +67,98 @@ def random_steps(env, steps: int, seed: int = 0) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def vector_steps(num_envs: int, steps: int) -> float:
-    envs = gym.vector.SyncVectorEnv([lambda: PickUpObjEnv() for _ in range(num_envs)])
-    envs.reset(seed=0)
-    rng = np.random.default_rng(0)
+def random_actions(rooms: RoomBatch, steps: int) -> float:
+    rng, n = np.random.default_rng(0), len(rooms)
+    for i in range(n):
+        rooms.reset_room(i, i)
+    slots, seed, done = np.arange(n), n, 0
     start = time.perf_counter()
-    for _ in range(steps // num_envs):
-        envs.step(rng.integers(7, size=num_envs))
-    return (steps // num_envs) * num_envs / (time.perf_counter() - start)
+    while done < steps:
+        _, _, ended, _ = rooms.step(slots, rng.integers(7, size=n))
+        done += n
+        for i in np.flatnonzero(ended).tolist():
+            rooms.reset_room(i, seed)
+            seed += 1
+    return done / (time.perf_counter() - start)
 
 
-def rollouts(values, num_distractors: int, episodes_per_task: int, num_envs: int = 32) -> float:
-    batch = RoomBatch(num_envs, num_distractors=num_distractors)
-    start = time.perf_counter()
-    total = 0
-    for task in CONJUNCTIONS:
-        total += sum(e.steps for e in batch.run(ComposedPolicy(values, task), task,
-                                                episodes_per_task, seed=1))
+def rollouts(rooms: RoomBatch, values, steps: int) -> float:
+    start, total = time.perf_counter(), 0
+    while total < steps:
+        for task in CONJUNCTIONS:
+            total += sum(e.steps for e in rooms.run(ComposedPolicy(values, task), task,
+                                                    len(rooms), seed=total))
     return total / (time.perf_counter() - start)
+
+
+def reward_ms(rooms: RoomBatch, values, repeats: int = 20) -> float:
+    start = time.perf_counter()
+    for seed in range(repeats):
+        env_reward("pickup_red and pickup_ball", "pickup_red and pickup_ball", values, rooms,
+                   episodes=50, seed=seed)
+    return (time.perf_counter() - start) / repeats * 1000
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--run", help="a train-values folder: add its learned composed policy")
     args = parser.parse_args()
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
     torch.set_num_threads(1)
+    few = max(1, args.steps // 10)  # for what runs at minigrid's speed
     cases = {
-        "minigrid BabyAI-PickupDist-v0, random actions (reference)":
-            lambda: random_steps(gym.make("BabyAI-PickupDist-v0").unwrapped, args.steps),
-        "PickUpObj symbolic, 1 env, random actions":
-            lambda: random_steps(PickUpObjEnv(), args.steps),
-        "PickUpObj 84x84 RGB, 1 env, random actions":
-            lambda: random_steps(PickUpObjEnv(obs_type="rgb"), args.steps // 4),
-        "PickUpObj symbolic, SyncVectorEnv x16, random actions":
-            lambda: vector_steps(16, args.steps),
-        "exact composed policy, RoomBatch x32, 1 distractor":
-            lambda: rollouts(ExactValues(), 1, args.steps // 90),
-        "exact composed policy, RoomBatch x32, 4 distractors":
-            lambda: rollouts(ExactValues(), 4, args.steps // 90),
+        "minigrid BabyAI-PickupDist-v0, 1 env, random actions (reference)":
+            lambda: single_env(gym.make("BabyAI-PickupDist-v0").unwrapped, few),
+        "PickUpObjEnv symbolic, 1 env, random actions": lambda: single_env(PickUpObjEnv(), few),
+        "PickUpObjEnv 84x84 RGB, 1 env, random actions":
+            lambda: single_env(PickUpObjEnv(obs_type="rgb"), few // 4),
     }
+    for n in (1, 32, 256):
+        cases[f"RoomBatch x{n} symbolic, random actions"] = \
+            lambda n=n: random_actions(RoomBatch(n), args.steps if n > 1 else few)
+    cases["RoomBatch x256 84x84 RGB, random actions"] = \
+        lambda: random_actions(RoomBatch(256, obs_type="rgb"), args.steps // 4)
+    values = {"exact": ExactValues()}
     if args.run:
-        learned = values_of(args.run)
-
-        def every_goal(obs, present=None):
-            return learned(obs)
+        values["learned"] = values_of(args.run)
+    for name, v in values.items():
         for d in (1, 4):
-            cases[f"learned composed policy, RoomBatch x32, {d} distractor(s), goals present"] = \
-                lambda d=d: rollouts(learned, d, args.steps // 90)
-            cases[f"learned composed policy, RoomBatch x32, {d} distractor(s), all 18 goals"] = \
-                lambda d=d: rollouts(every_goal, d, args.steps // 90)
-    print(f"| case | env steps/s (median of {args.repeats}) | min | max |")
+            cases[f"{name} composed policy, minigrid rooms x32, {d} distractor(s)"] = \
+                lambda v=v, d=d: rollouts(MinigridRooms(32, num_distractors=d), v, few)
+            for n in (32, 256):
+                cases[f"{name} composed policy, RoomBatch x{n}, {d} distractor(s)"] = \
+                    lambda v=v, d=d, n=n: rollouts(RoomBatch(n, num_distractors=d), v, args.steps)
+    timed = {}
+    for name, v in values.items():
+        timed[f"50-rollout env reward, {name} values, minigrid rooms x50 (ms)"] = \
+            lambda v=v: reward_ms(MinigridRooms(50), v)
+        timed[f"50-rollout env reward, {name} values, RoomBatch x50 (ms)"] = \
+            lambda v=v: reward_ms(RoomBatch(50), v)
+    print(f"| case | median of {args.repeats} | min | max |")
     print("|---|---:|---:|---:|")
-    for name, case in cases.items():
+    medians = {}
+    for name, case in {**cases, **timed}.items():
         runs = [case() for _ in range(args.repeats)]
-        print(f"| {name} | {statistics.median(runs):,.0f} | {min(runs):,.0f} | {max(runs):,.0f} |",
-              flush=True)
+        medians[name] = statistics.median(runs)
+        unit = "ms" if name in timed else "env steps/s"
+        fmt = ".1f" if name in timed else ",.0f"
+        print(f"| {name} ({unit}) | {medians[name]:{fmt}} | {min(runs):{fmt}} | "
+              f"{max(runs):{fmt}} |", flush=True)
+    reference = medians["minigrid BabyAI-PickupDist-v0, 1 env, random actions (reference)"]
+    print(f"\nRoomBatch x256 / minigrid BabyAI: "
+          f"{medians['RoomBatch x256 symbolic, random actions'] / reference:.1f}x")
+    for name in values:
+        for d in (1, 4):
+            old = medians[f"{name} composed policy, minigrid rooms x32, {d} distractor(s)"]
+            for n in (32, 256):
+                new = medians[f"{name} composed policy, RoomBatch x{n}, {d} distractor(s)"]
+                print(f"{name} composed, {d} distractor(s), RoomBatch x{n} / minigrid rooms x32: "
+                      f"{new / old:.1f}x")
+        old = medians[f"50-rollout env reward, {name} values, minigrid rooms x50 (ms)"]
+        new = medians[f"50-rollout env reward, {name} values, RoomBatch x50 (ms)"]
+        print(f"50-rollout env reward, {name}: minigrid rooms / RoomBatch {old / new:.1f}x")
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from pathlib import Path
 ENV, EXACT = "goalgebra/core/env.py", "goalgebra/values/exact.py"
 VALUES, DQN = "goalgebra/values/compose.py", "goalgebra/values/dqn.py"
 FINETUNE, SERIAL = "goalgebra/translators/finetune.py", "goalgebra/experiments/records.py"
+ROOMS, T_ROOMS = "goalgebra/core/rollout.py", ["tests/test_rooms.py"]
 T_ENV = ["tests/test_env.py", "tests/test_rollout.py", "tests/test_exact.py"]
 T_EXACT = ["tests/test_exact.py", "tests/test_rollout.py"]
 T_VALUES = ["tests/test_exact.py", "tests/test_rollout.py", "tests/test_feedback.py"]
@@ -86,13 +87,30 @@ MUTANTS = [
     ("env: one distractor fewer", ENV, "for _ in range(self.num_distractors)]",
      "for _ in range(self.num_distractors - 1)]", T_ENV),
     ("env: one reachable object is enough", ENV,
-     "return all(around(1 << int(i)) & reached", "return any(around(1 << int(i)) & reached",
+     "return all(around(1 << i) & reached", "return any(around(1 << i) & reached",
      T_ENV),
     ("env: the agent's direction not observed", ENV,
      'COLOR_TO_IDX["red"], self.agent_dir)', 'COLOR_TO_IDX["red"], 0)', T_ENV),
     ("env: success reward 2 -> 1", ENV, "success: float = 2.0", "success: float = 1.0", T_ENV),
     ("env: step reward -0.1 -> -0.2", ENV, "step: float = -0.1", "step: float = -0.2", T_ENV),
     ("env: episodes of 40 steps", ENV, "MAX_STEPS = 50", "MAX_STEPS = 40", T_ENV),
+    ("rooms: no reachability rejection", ROOMS,
+     "if objects_reachable(floor & ~sum(1 << i for i in objects)", "if True or (floor", T_ROOMS),
+    ("rooms: objects allowed next to the centre", ROOMS,
+     "abs(x - centre) + abs(y - centre) >= 2", "abs(x - centre) + abs(y - centre) >= 1",
+     T_ROOMS),
+    ("rooms: the agent may face an object", ROOMS, "if (x + dx, y + dy) not in cells:",
+     "if True:", T_ROOMS),
+    ("rooms: a pickup leaves the object", ROOMS,
+     "self.room[slots[picked], fx[picked], fy[picked]] = (EMPTY, 0, 0)", "pass", T_ROOMS),
+    ("rooms: walking into objects", ROOMS, "moves = (actions == FORWARD) & (ahead[:, 0] == EMPTY)",
+     "moves = (actions == FORWARD) & (ahead[:, 0] != WALL)", T_ROOMS),
+    ("rooms: episodes one step longer", ROOMS, "(self.steps[slots] >= self.max_steps)",
+     "(self.steps[slots] > self.max_steps)", T_ROOMS),
+    ("rooms: the high word first", ROOMS, "for half in (raw & 0xFFFFFFFF, raw >> 32)]",
+     "for half in (raw >> 32, raw & 0xFFFFFFFF)]", T_ROOMS),
+    ("rooms: Lemire without rejection", ROOMS, "while m & 0xFFFFFFFF < threshold:",
+     "while False:", T_ROOMS),
     ("solved: 95 of 100 -> 50", FINETUNE, "CHECK_EPISODES, SOLVED_SUCCESSES = 100, 95",
      "CHECK_EPISODES, SOLVED_SUCCESSES = 100, 50", T_SOLVED),
     ("solved: strictly more than needed", FINETUNE, "return wins >= needed, text, wins",

@@ -94,6 +94,35 @@ GOAL_OF_CELL = _goal_of_cell()
 NO_GOAL where the cell holds no object (empty, wall, agent)."""
 
 
+def check_room(num_distractors: int, room_size: int, obs_type: str) -> None:
+    """Refuse room settings PickUpObj cannot draw (ValueError naming the setting)."""
+    if obs_type not in OBS_TYPES:
+        raise ValueError(f"obs_type must be one of {OBS_TYPES}, not {obs_type!r}")
+    if room_size < 4:
+        raise ValueError(f"room_size must be at least 4, not {room_size}")
+    if not 0 <= num_distractors < (room_size - 2) ** 2 // 3:
+        raise ValueError(f"{num_distractors} distractors do not fit a room of size {room_size}")
+
+
+def objects_reachable(walkable: int, objects: list[int], start: int, height: int) -> bool:
+    """BabyAI's ``check_objs_reachable``: every object borders a cell that the agent can walk
+    to from ``start`` without moving anything. Cells are the bits of one integer (cell x, y is
+    bit x * height + y): ``walkable`` the empty cells, ``objects`` and ``start`` bit indices. A
+    flood fill by shifts; the room's walls border it, so a shift never wraps onto a walkable
+    cell."""
+
+    def around(cells: int) -> int:
+        return cells << 1 | cells >> 1 | cells << height | cells >> height
+
+    reached = (1 << start) & walkable
+    while True:
+        grown = (reached | around(reached)) & walkable
+        if grown == reached:
+            break
+        reached = grown
+    return all(around(1 << i) & reached for i in objects)
+
+
 class PickUpObjEnv(RoomGridLevel):
     """
     ## Description
@@ -155,13 +184,7 @@ class PickUpObjEnv(RoomGridLevel):
         rewards: Rewards = PAPER_REWARDS,
         render_mode: str | None = None,
     ):
-        if obs_type not in OBS_TYPES:
-            raise ValueError(f"obs_type must be one of {OBS_TYPES}, not {obs_type!r}")
-        if room_size < 4:
-            raise ValueError(f"room_size must be at least 4, not {room_size}")
-        if not 0 <= num_distractors < (room_size - 2) ** 2 // 3:
-            raise ValueError(f"{num_distractors} distractors do not fit a room of size "
-                             f"{room_size}")
+        check_room(num_distractors, room_size, obs_type)
         self._fixed_task = None if task is None else satisfiable(task)
         self.task: Expr | None = self._fixed_task
         self.num_distractors = num_distractors
@@ -218,29 +241,12 @@ class PickUpObjEnv(RoomGridLevel):
         return room
 
     def objects_reachable(self) -> bool:
-        """BabyAI's ``check_objs_reachable`` on the encoded room: every object borders a cell
-        that the agent can walk to without moving anything. A flood fill over the cells as the
-        bits of one integer (cell x, y is bit x * height + y; the room's walls border it, so a
-        shift never wraps onto a walkable cell)."""
         codes = self._static[..., 0]
-        h = codes.shape[1]
-
-        def bits(mask: np.ndarray) -> int:
-            return int.from_bytes(np.packbits(mask.ravel(), bitorder="little").tobytes(), "little")
-
-        def around(cells: int) -> int:
-            return cells << 1 | cells >> 1 | cells << h | cells >> h
-
-        walkable = bits(codes == OBJECT_TO_IDX["empty"])
+        walkable = np.packbits((codes == OBJECT_TO_IDX["empty"]).ravel(), bitorder="little")
+        objects = np.flatnonzero(GOAL_OF_CELL[codes, self._static[..., 1]] != NO_GOAL)
         x, y = self.agent_pos
-        reached = (1 << int(x * h + y)) & walkable
-        while True:
-            grown = (reached | around(reached)) & walkable
-            if grown == reached:
-                break
-            reached = grown
-        is_object = GOAL_OF_CELL[codes, self._static[..., 1]] != NO_GOAL
-        return all(around(1 << int(i)) & reached for i in np.flatnonzero(is_object))
+        return objects_reachable(int.from_bytes(walkable.tobytes(), "little"), objects.tolist(),
+                                 int(x) * self.height + int(y), self.height)
 
     # --- gymnasium API --------------------------------------------------------------------
 

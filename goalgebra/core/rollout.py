@@ -1,18 +1,58 @@
-"""Batched rollouts: many rooms stepped together, one policy call per step for the batch."""
+"""Batched rooms and rollouts: every PickUpObj room of a batch held as arrays and stepped
+together, one policy call per step for the batch.
+
+A room of ``RoomBatch`` seeded ``s`` is the room ``PickUpObjEnv.reset(seed=s)`` builds (the same
+random numbers drawn in the same order, the same rejections) and steps as minigrid steps it;
+``tests/test_rooms.py`` checks observations, rewards and terminations against the gymnasium
+env over thousands of random action sequences. The gymnasium env stays minigrid's, for users.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+from minigrid.core.constants import COLOR_TO_IDX, DIR_TO_VEC, OBJECT_TO_IDX
+from minigrid.core.grid import Grid
+from minigrid.core.world_object import WorldObj
 
-from goalgebra.core.algebra import NUM_GOALS, Expr, canonical
-from goalgebra.core.env import NO_GOAL, PickUpObjEnv
+from goalgebra.core.algebra import (
+    CONJUNCTIONS,
+    GOALS,
+    NUM_GOALS,
+    Expr,
+    canonical,
+    describe,
+    goal_indices,
+    satisfiable,
+)
+from goalgebra.core.env import (
+    AGENT_CODE,
+    DISTRACTORS,
+    FORWARD,
+    GOAL_OF_CELL,
+    LEFT,
+    MAX_STEPS,
+    NO_GOAL,
+    PAPER_REWARDS,
+    PICKUP,
+    RGB_TILE,
+    RIGHT,
+    ROOM_SIZE,
+    Rewards,
+    check_room,
+    objects_reachable,
+)
 
 ROOMS = 32  # rooms stepped together when evaluating
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(observations [B, ...], goals present [B, G]) -> actions [B]."""
+EMPTY, WALL = OBJECT_TO_IDX["empty"], OBJECT_TO_IDX["wall"]
+AGENT_COLOUR = COLOR_TO_IDX["red"]  # what FullyObsWrapper writes in the agent's cell
+DIR_VEC = np.array(DIR_TO_VEC, dtype=np.int64)  # direction -> (dx, dy): right, down, left, up
+STEP_OF_DIRECTION = [tuple(int(v) for v in vec) for vec in DIR_TO_VEC]
 
 
 @dataclass(frozen=True)
@@ -28,46 +68,259 @@ def episode_seed(seed: int, episode: int) -> int:
     return seed * 1_000_003 + episode
 
 
-class RoomBatch:
-    """A fixed set of PickUpObj rooms stepped together, reused across tasks (building a room
-    costs more than resetting it). ``obs``/``present`` hold each room's current observation
-    and the goals present in it; evaluation (``run``) and the DQN's experience collection
-    both step rooms through ``reset_room`` and ``step``."""
+# --- drawing a room as minigrid does ---------------------------------------------------------
 
-    def __init__(self, num_envs: int = ROOMS, **env_kwargs):
+
+class MinigridDraws:
+    """The integers ``PickUpObjEnv._rand_int(low, high)`` returns after ``reset(seed=seed)``.
+
+    minigrid calls numpy's ``Generator.integers(low, high)`` once per draw (~3 us each). Its
+    result is Lemire's multiply-and-reject on 32-bit words, and PCG64 hands out each 64-bit
+    output as two words, low half first; reading the outputs in blocks gives the same integers
+    at a tenth of the cost. A range of one value draws nothing, as in numpy."""
+
+    BLOCK = 16  # 64-bit outputs read at a time: about what one room draws
+
+    def __init__(self, seed: int | None):
+        self.bits = np.random.PCG64(seed)
+        self.words: list[int] = []
+        self.next_word = 0
+
+    def _word(self) -> int:
+        if self.next_word == len(self.words):
+            self.words = [half for raw in self.bits.random_raw(self.BLOCK).tolist()
+                          for half in (raw & 0xFFFFFFFF, raw >> 32)]
+            self.next_word = 0
+        self.next_word += 1
+        return self.words[self.next_word - 1]
+
+    def integers(self, low: int, high: int) -> int:
+        n = high - low
+        if n == 1:
+            return low
+        m = self._word() * n
+        if m & 0xFFFFFFFF < n:
+            threshold = (2**32 - n) % n
+            while m & 0xFFFFFFFF < threshold:
+                m = self._word() * n
+        return low + (m >> 32)
+
+
+@dataclass(frozen=True)
+class Layout:
+    task: Expr
+    goals: tuple[int, ...]  # each object's goal, the target first
+    cells: tuple[tuple[int, int], ...]  # each object's (x, y)
+    agent: tuple[int, int]
+    direction: int
+
+
+@lru_cache(maxsize=16)
+def empty_room(size: int) -> np.ndarray:
+    """The encoding of a room with walls only, ``uint8 [size, size, 3]``."""
+    room = np.zeros((size, size, 3), dtype=np.uint8)
+    room[..., 0] = EMPTY
+    room[[0, -1], :] = room[:, [0, -1]] = (WALL, COLOR_TO_IDX["grey"], 0)
+    return room
+
+
+@lru_cache(maxsize=64)
+def _task(task: str | Expr) -> tuple[Expr, tuple[int, ...], np.ndarray]:
+    """The task parsed, the goals it accepts, and them as a mask ``bool [NUM_GOALS]``."""
+    expr = satisfiable(task)
+    accepted = goal_indices(expr)
+    mask = np.zeros(NUM_GOALS, dtype=bool)
+    mask[list(accepted)] = True
+    return expr, accepted, mask
+
+
+@lru_cache(maxsize=16)
+def _walls(size: int) -> tuple[tuple[bool, ...], int]:
+    """Whether each cell (x * size + y) is a wall, and the floor's cells as bits."""
+    wall = tuple(x in (0, size - 1) or y in (0, size - 1) for x in range(size)
+                 for y in range(size))
+    return wall, sum(1 << i for i, w in enumerate(wall) if not w)
+
+
+def draw_layout(draws: MinigridDraws, task: str | Expr | None, num_distractors: int,
+                size: int) -> Layout:
+    """``PickUpObjEnv._gen_grid`` draw for draw: (a conjunction when ``task`` is None,) the
+    target's kind among those the task accepts, the distractors' kinds, each object on a free
+    cell not next to the centre, the agent on a free cell and direction not facing an object;
+    the whole room redrawn until every object can be reached."""
+    centre, (wall, floor) = size // 2, _walls(size)
+    while True:
+        expr, accepted, _ = _task(CONJUNCTIONS[draws.integers(0, len(CONJUNCTIONS))]
+                               if task is None else task)
+        goals = [accepted[draws.integers(0, len(accepted))]]
+        goals += [draws.integers(0, NUM_GOALS) for _ in range(num_distractors)]
+        taken, cells = list(wall), []
+        for _ in goals:
+            while True:
+                x, y = draws.integers(0, size), draws.integers(0, size)
+                if not taken[x * size + y] and abs(x - centre) + abs(y - centre) >= 2:
+                    break
+            taken[x * size + y] = True
+            cells.append((x, y))
+        while True:
+            while True:
+                x, y = draws.integers(0, size), draws.integers(0, size)
+                if not taken[x * size + y]:
+                    break
+            direction = draws.integers(0, 4)
+            dx, dy = STEP_OF_DIRECTION[direction]
+            if (x + dx, y + dy) not in cells:
+                break
+        objects = [cx * size + cy for cx, cy in cells]
+        if objects_reachable(floor & ~sum(1 << i for i in objects), objects, x * size + y, size):
+            return Layout(expr, tuple(goals), tuple(cells), (x, y), direction)
+
+
+def encode(layout: Layout, size: int) -> np.ndarray:
+    """The room's encoding without the agent, as ``Grid.encode`` writes it."""
+    room = empty_room(size).copy()
+    for g, (x, y) in zip(layout.goals, layout.cells, strict=True):
+        color, type_ = GOALS[g]
+        room[x, y] = (OBJECT_TO_IDX[type_], COLOR_TO_IDX[color], 0)
+    return room
+
+
+# --- the batch -------------------------------------------------------------------------------
+
+
+def _tile_of_cell() -> np.ndarray:
+    table = np.zeros((256, 256), dtype=np.int64)  # empty: tile 0
+    table[WALL, COLOR_TO_IDX["grey"]] = 1
+    for g, (color, type_) in enumerate(GOALS):
+        table[OBJECT_TO_IDX[type_], COLOR_TO_IDX[color]] = 2 + g
+    return table
+
+
+TILE_OF_CELL = _tile_of_cell()
+AGENT_TILE = 2 + NUM_GOALS  # + direction
+
+
+@lru_cache(maxsize=4)
+def tiles(tile_size: int) -> np.ndarray:
+    """minigrid's own tiles, ``uint8 [tile, tile_size, tile_size, 3]``, in TILE_OF_CELL's order
+    (empty, wall, the 18 objects) then the agent facing each of the 4 directions."""
+    cells = [None, WorldObj.decode(WALL, COLOR_TO_IDX["grey"], 0)]
+    cells += [WorldObj.decode(OBJECT_TO_IDX[t], COLOR_TO_IDX[c], 0) for c, t in GOALS]
+    images = [Grid.render_tile(cell, tile_size=tile_size) for cell in cells]
+    images += [Grid.render_tile(None, agent_dir=d, tile_size=tile_size) for d in range(4)]
+    return np.stack(images).astype(np.uint8)  # render_tile's floats, cut as Grid.render does
+
+
+class RoomBatch:
+    """A fixed number of PickUpObj rooms as arrays, stepped together: ``room`` (each room's
+    encoding without the agent), ``agent``/``direction``/``steps``, ``accepted`` and ``present``
+    (the goals each room's task accepts and that lie in it), ``obs`` (each room's current
+    observation). Evaluation (``run``), the DQN's experience, env feedback and the baseline
+    all step rooms through ``reset_room`` and ``step``. Settings and their checks are
+    ``PickUpObjEnv``'s."""
+
+    def __init__(self, num_envs: int = ROOMS, num_distractors: int = DISTRACTORS,
+                 room_size: int = ROOM_SIZE, max_steps: int = MAX_STEPS,
+                 obs_type: str = "symbolic", rewards: Rewards = PAPER_REWARDS):
         if num_envs < 1:
             raise ValueError(f"a batch needs at least one room, not {num_envs}")
-        self.envs = [PickUpObjEnv(**env_kwargs) for _ in range(num_envs)]
-        self.obs = np.zeros((num_envs, *self.envs[0].observation_space.shape), dtype=np.uint8)
-        self.present = np.zeros((num_envs, NUM_GOALS), dtype=bool)
+        check_room(num_distractors, room_size, obs_type)
+        self.num_distractors, self.size, self.max_steps = num_distractors, room_size, max_steps
+        self.obs_type, self.rewards = obs_type, rewards
+        n = num_envs
+        self.room = np.repeat(empty_room(room_size)[None], n, axis=0)
+        self.agent = np.ones((n, 2), dtype=np.int64)
+        self.direction = np.zeros(n, dtype=np.int64)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.accepted = np.zeros((n, NUM_GOALS), dtype=bool)
+        self.present = np.zeros((n, NUM_GOALS), dtype=bool)
+        self.layouts: list[Layout | None] = [None] * n
+        self.tasks: list[str | Expr | None] = [None] * n  # a room keeps its task, as the env
+        self.draws: list[MinigridDraws | None] = [None] * n
+        self.obs = self.observe(np.arange(n))
         self.env_steps = 0  # every step taken in these rooms, for the cost of what used them
 
-    def reset_room(self, slot: int, seed: int, task: str | Expr | None = None) -> None:
-        o, info = self.envs[slot].reset(seed=seed, options=None if task is None
-                                        else {"task": task})
-        self.obs[slot], self.present[slot] = o, info["goals_present"]
+    def __len__(self) -> int:
+        return len(self.room)
+
+    def reset_room(self, slot: int, seed: int | None, task: str | Expr | None = None) -> None:
+        """Draw room ``slot`` afresh, as ``PickUpObjEnv.reset(seed=seed, options={"task":
+        task})``: ``seed`` None goes on with the room's random numbers, ``task`` None keeps the
+        room's task (a conjunction drawn per episode if it never had one)."""
+        if seed is not None or self.draws[slot] is None:
+            self.draws[slot] = MinigridDraws(seed)
+        if task is not None:
+            _task(task)  # refuses an unsatisfiable task before anything changes
+            self.tasks[slot] = task
+        layout = draw_layout(self.draws[slot], self.tasks[slot], self.num_distractors, self.size)
+        self.layouts[slot] = layout
+        self.room[slot] = room = encode(layout, self.size)
+        self.agent[slot], self.direction[slot], self.steps[slot] = layout.agent, layout.direction, 0
+        self.accepted[slot] = _task(layout.task)[2]
+        self.present[slot] = False
+        self.present[slot, list(layout.goals)] = True
+        if self.obs_type == "symbolic":
+            room[layout.agent] = (AGENT_CODE, AGENT_COLOUR, layout.direction)
+            self.obs[slot] = room
+        else:
+            self.obs[slot] = self.observe(np.array([slot]))[0]
+
+    def mission(self, slot: int) -> str:
+        """Room ``slot``'s mission in BabyAI's wording (``info["mission"]`` of the env)."""
+        layout = self.layouts[slot]
+        if layout is None:
+            raise ValueError(f"room {slot} has not been reset")
+        return describe(layout.task, layout.goals)
+
+    def observe(self, slots: np.ndarray) -> np.ndarray:
+        """The observations of rooms ``slots``, as ``PickUpObjEnv.gen_obs`` makes them."""
+        k = np.arange(len(slots))
+        x, y = self.agent[slots, 0], self.agent[slots, 1]
+        if self.obs_type == "symbolic":
+            obs = self.room[slots]
+            obs[k, x, y, 0], obs[k, x, y, 1] = AGENT_CODE, AGENT_COLOUR
+            obs[k, x, y, 2] = self.direction[slots]
+            return obs
+        cell = TILE_OF_CELL[self.room[slots, ..., 0], self.room[slots, ..., 1]]
+        cell[k, x, y] = AGENT_TILE + self.direction[slots]
+        image = tiles(RGB_TILE)[cell]  # [n, width, height, tile, tile, 3]
+        n, w, h, t = image.shape[:4]
+        return image.transpose(0, 2, 3, 1, 4, 5).reshape(n, h * t, w * t, 3)
 
     def step(self, slots: np.ndarray, actions: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Step the rooms ``slots``: (next observations, goal reached or NO_GOAL, episode
         ended, task succeeded), each ``[len(slots)]``. ``obs`` moves on to the next
         observation; an ended room keeps its last one until it is reset."""
-        next_obs = np.empty((len(slots), *self.obs.shape[1:]), dtype=np.uint8)
-        reached = np.full(len(slots), NO_GOAL, dtype=np.int64)
-        ended = np.zeros(len(slots), dtype=bool)
-        success = np.zeros(len(slots), dtype=bool)
-        for k, (slot, action) in enumerate(zip(slots.tolist(), actions.tolist(), strict=True)):
-            o, _, terminated, truncated, info = self.envs[slot].step(action)
-            next_obs[k], reached[k] = o, info["goal"]
-            ended[k], success[k] = terminated or truncated, info["success"]
+        slots = np.asarray(slots, dtype=np.int64)
+        actions = np.asarray(actions, dtype=np.int64)
+        pos, direction = self.agent[slots], self.direction[slots]
+        front = pos + DIR_VEC[direction]
+        fx, fy = front[:, 0], front[:, 1]
+        ahead = self.room[slots, fx, fy]
+        goal = GOAL_OF_CELL[ahead[:, 0], ahead[:, 1]]
+        picked = (actions == PICKUP) & (goal != NO_GOAL)
+        moves = (actions == FORWARD) & (ahead[:, 0] == EMPTY)
+        self.agent[slots] = np.where(moves[:, None], front, pos)
+        self.direction[slots] = (direction - (actions == LEFT) + (actions == RIGHT)) % 4
+        self.room[slots[picked], fx[picked], fy[picked]] = (EMPTY, 0, 0)
+        self.steps[slots] += 1
+        reached = np.where(picked, goal, NO_GOAL)
+        success = picked & self.accepted[slots, np.maximum(goal, 0)]
+        ended = picked | (self.steps[slots] >= self.max_steps)
+        next_obs = self.observe(slots)
         self.obs[slots] = next_obs
         self.env_steps += len(slots)
         return next_obs, reached, ended, success
 
+    def reward(self, reached: np.ndarray, success: np.ndarray) -> np.ndarray:
+        """The env's reward for each step ``step`` returned."""
+        r = self.rewards
+        return np.where(reached == NO_GOAL, r.step, np.where(success, r.success, r.failure))
+
     def run(self, policy: Policy, task: str | Expr, episodes: int, seed: int = 0) -> list[Episode]:
         """Run ``episodes`` episodes of ``task``; episode i is seeded ``episode_seed(seed, i)``."""
         running: dict[int, int] = {}  # room slot -> episode index
-        steps = np.zeros(len(self.envs), dtype=np.int64)
         results: list[Episode | None] = [None] * episodes
         next_episode = 0
 
@@ -77,22 +330,20 @@ class RoomBatch:
                 running.pop(slot, None)
                 return
             self.reset_room(slot, episode_seed(seed, next_episode), task)
-            steps[slot] = 0
             running[slot] = next_episode
             next_episode += 1
 
-        for slot in range(min(len(self.envs), episodes)):
+        for slot in range(min(len(self), episodes)):
             start(slot)
         while running:
             slots = np.fromiter(running, dtype=np.int64)
             actions = policy(self.obs[slots], self.present[slots])
             _, reached, ended, success = self.step(slots, np.asarray(actions))
-            steps[slots] += 1
             for k in np.flatnonzero(ended).tolist():
                 slot = int(slots[k])
                 i = running[slot]
-                results[i] = Episode(episode_seed(seed, i), bool(success[k]), int(steps[slot]),
-                                     int(reached[k]))
+                results[i] = Episode(episode_seed(seed, i), bool(success[k]),
+                                     int(self.steps[slot]), int(reached[k]))
                 start(slot)
         return results  # type: ignore[return-value]
 

@@ -36,7 +36,6 @@ from goalgebra.core.env import (
     DISTRACTORS,
     NUM_ACTIONS,
     OBS_TYPES,
-    PAPER_REWARDS,
     ROOM_SIZE,
     PickUpObjEnv,
 )
@@ -251,7 +250,7 @@ def learn_task(learner: Learner, task: str, config: BaselineConfig, rng: np.rand
                rooms: RoomBatch, check_rooms: RoomBatch, seed: int) -> dict:
     """Train on one task's mission until solved or ``max_steps``; the steps, updates and
     env steps it took (the solved checks' episodes included)."""
-    mission, r = mission_of(task), PAPER_REWARDS
+    mission = mission_of(task)
     m, n = learner.missions.index(mission), config.num_envs
     start_updates, start_env = learner.updates, rooms.env_steps + check_rooms.env_steps
     needed = config.solved_successes * config.check_episodes / 100
@@ -279,7 +278,7 @@ def learn_task(learner: Learner, task: str, config: BaselineConfig, rng: np.rand
             actions = np.where(rng.random(n) < eps, actions, greedy)
         obs, slots = rooms.obs.copy(), np.arange(n)
         next_obs, reached, ended, success = rooms.step(slots, actions)
-        reward = np.where(reached < 0, r.step, np.where(success, r.success, r.failure))
+        reward = rooms.reward(reached, success)
         learner.store(obs=obs, action=actions, reward=reward, next_obs=next_obs,
                       done=reached >= 0, mission=np.full(n, m))
         for i in np.flatnonzero(ended).tolist():

@@ -1,0 +1,94 @@
+"""The batched room engine (``rollout.RoomBatch``) against minigrid's env, its oracle.
+
+Both are built from the same seed; then both are driven with the same random actions, and
+every observation, reward, termination, goal reached and mission must be identical."""
+
+import numpy as np
+import pytest
+
+from goalgebra.core.algebra import EXTENDED, PRIMITIVES
+from goalgebra.core.env import NO_GOAL, PickUpObjEnv
+from goalgebra.core.rollout import MinigridDraws, RoomBatch
+
+TASKS = (None, "pickup_ball", "pickup_red and pickup_key") + PRIMITIVES[3:6] + EXTENDED[:3]
+
+
+def test_draws_are_numpys_integers():
+    rng = np.random.default_rng(1)
+    for seed in range(100):
+        numpy_ints, draws = np.random.Generator(np.random.PCG64(seed)), MinigridDraws(seed)
+        for _ in range(50):
+            low = int(rng.integers(0, 5))
+            high = low + int(rng.choice([1, 2, 3, 4, 7, 18, 1000, 2**31 + 3]))
+            assert draws.integers(low, high) == numpy_ints.integers(low, high)
+
+
+def drive_side_by_side(num_distractors: int, obs_type: str, rooms: int, episodes: int) -> int:
+    """Run ``episodes`` episodes in ``rooms`` minigrid envs and one RoomBatch of as many rooms,
+    stepped together with the same random actions (a quarter of them pickups, so episodes
+    end both ways); returns the number of steps compared."""
+    envs = [PickUpObjEnv(num_distractors=num_distractors, obs_type=obs_type)
+            for _ in range(rooms)]
+    batch = RoomBatch(rooms, num_distractors=num_distractors, obs_type=obs_type)
+    rng = np.random.default_rng(num_distractors)
+    started, compared = 0, 0
+
+    def start(i: int) -> None:
+        nonlocal started
+        task = TASKS[started % len(TASKS)]
+        obs, info = envs[i].reset(seed=started, options=None if task is None else {"task": task})
+        batch.reset_room(i, started, task)
+        assert np.array_equal(batch.obs[i], obs), f"room of seed {started}"
+        assert batch.mission(i) == info["mission"]
+        assert np.array_equal(batch.present[i], info["goals_present"])
+        started += 1
+
+    for i in range(rooms):
+        start(i)
+    slots = np.arange(rooms)
+    while started < episodes:
+        actions = np.where(rng.random(rooms) < 0.25, 3, rng.integers(7, size=rooms))
+        next_obs, reached, ended, success = batch.step(slots, actions)
+        rewards = batch.reward(reached, success)
+        for i, env in enumerate(envs):
+            obs, reward, terminated, truncated, info = env.step(int(actions[i]))
+            assert np.array_equal(next_obs[i], obs) and np.array_equal(batch.obs[i], obs)
+            assert (reward, terminated or truncated) == (rewards[i], ended[i])
+            assert (info["goal"], info["success"]) == (reached[i], success[i])
+            compared += 1
+            if ended[i]:
+                start(i)
+    return compared
+
+
+@pytest.mark.parametrize("num_distractors", [1, 4])
+def test_symbolic_rooms_step_as_minigrid(num_distractors):
+    assert drive_side_by_side(num_distractors, "symbolic", rooms=64, episodes=2000) > 20_000
+
+
+def test_rgb_rooms_step_as_minigrid():
+    assert drive_side_by_side(4, "rgb", rooms=16, episodes=150) > 1_000
+
+
+def test_rooms_keep_their_task_and_refuse_bad_ones():
+    batch = RoomBatch(2)
+    batch.reset_room(0, 5, "pickup_key")
+    batch.reset_room(0, 6)  # the task stays, as the env keeps options["task"]
+    assert batch.mission(0).endswith("key")
+    batch.reset_room(1, None)  # no seed: minigrid draws from entropy, a conjunction a room
+    assert batch.present[1].sum() == 2
+    with pytest.raises(ValueError, match="accepts no object"):
+        batch.reset_room(0, 1, "pickup_red and pickup_blue")
+    assert batch.mission(0).endswith("key")  # a refused task changes nothing
+    with pytest.raises(ValueError, match="distractors do not fit"):
+        RoomBatch(2, num_distractors=30)
+    with pytest.raises(ValueError, match="at least one room"):
+        RoomBatch(0)
+
+
+def test_an_ended_room_keeps_its_last_observation_until_reset():
+    batch = RoomBatch(1, max_steps=3)
+    batch.reset_room(0, 0, "pickup_ball")
+    for _ in range(3):
+        _, reached, ended, _ = batch.step(np.array([0]), np.array([0]))
+    assert ended[0] and reached[0] == NO_GOAL and batch.steps[0] == 3
