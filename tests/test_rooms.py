@@ -92,3 +92,11 @@ def test_an_ended_room_keeps_its_last_observation_until_reset():
     for _ in range(3):
         _, reached, ended, _ = batch.step(np.array([0]), np.array([0]))
     assert ended[0] and reached[0] == NO_GOAL and batch.steps[0] == 3
+
+
+def test_a_reset_without_a_seed_goes_on_with_the_rooms_random_numbers():
+    env, batch = PickUpObjEnv(num_distractors=2), RoomBatch(1, num_distractors=2)
+    for seed in (3, None, None, 8, 8, None):
+        obs, _ = env.reset(seed=seed)
+        batch.reset_room(0, seed)
+        assert np.array_equal(batch.obs[0], obs)

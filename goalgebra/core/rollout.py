@@ -87,12 +87,13 @@ class MinigridDraws:
         self.next_word = 0
 
     def _word(self) -> int:
-        if self.next_word == len(self.words):
+        i = self.next_word
+        if i == len(self.words):
             self.words = [half for raw in self.bits.random_raw(self.BLOCK).tolist()
                           for half in (raw & 0xFFFFFFFF, raw >> 32)]
-            self.next_word = 0
-        self.next_word += 1
-        return self.words[self.next_word - 1]
+            i = 0
+        self.next_word = i + 1
+        return self.words[i]
 
     def integers(self, low: int, high: int) -> int:
         n = high - low
@@ -176,6 +177,33 @@ def draw_layout(draws: MinigridDraws, task: str | Expr | None, num_distractors: 
             return Layout(expr, tuple(goals), tuple(cells), (x, y), direction)
 
 
+@dataclass(frozen=True)
+class Drawn:
+    """A layout and the arrays a batch copies in when a room is reset to it."""
+
+    layout: Layout
+    room: np.ndarray  # the encoding without the agent
+    obs: np.ndarray  # the symbolic observation
+    present: np.ndarray  # bool [NUM_GOALS]
+    accepted: np.ndarray  # bool [NUM_GOALS]
+
+
+def drawn(layout: Layout, size: int) -> Drawn:
+    room = encode(layout, size)
+    obs = room.copy()
+    obs[layout.agent] = (AGENT_CODE, AGENT_COLOUR, layout.direction)
+    present = np.zeros(NUM_GOALS, dtype=bool)
+    present[list(layout.goals)] = True
+    return Drawn(layout, room, obs, present, _task(layout.task)[2])
+
+
+@lru_cache(maxsize=8192)
+def seeded_room(seed: int, task: str | Expr | None, num_distractors: int, size: int) -> Drawn:
+    """The room ``PickUpObjEnv.reset(seed=seed)`` draws, kept: evaluations and env rewards
+    draw the same seeds again (the samples of one translator step share their rooms)."""
+    return drawn(draw_layout(MinigridDraws(seed), task, num_distractors, size), size)
+
+
 def encode(layout: Layout, size: int) -> np.ndarray:
     """The room's encoding without the agent, as ``Grid.encode`` writes it."""
     room = empty_room(size).copy()
@@ -236,7 +264,7 @@ class RoomBatch:
         self.present = np.zeros((n, NUM_GOALS), dtype=bool)
         self.layouts: list[Layout | None] = [None] * n
         self.tasks: list[str | Expr | None] = [None] * n  # a room keeps its task, as the env
-        self.draws: list[MinigridDraws | None] = [None] * n
+        self.draws: list[MinigridDraws | tuple | None] = [None] * n
         self.obs = self.observe(np.arange(n))
         self.env_steps = 0  # every step taken in these rooms, for the cost of what used them
 
@@ -247,23 +275,29 @@ class RoomBatch:
         """Draw room ``slot`` afresh, as ``PickUpObjEnv.reset(seed=seed, options={"task":
         task})``: ``seed`` None goes on with the room's random numbers, ``task`` None keeps the
         room's task (a conjunction drawn per episode if it never had one)."""
-        if seed is not None or self.draws[slot] is None:
-            self.draws[slot] = MinigridDraws(seed)
         if task is not None:
             _task(task)  # refuses an unsatisfiable task before anything changes
             self.tasks[slot] = task
-        layout = draw_layout(self.draws[slot], self.tasks[slot], self.num_distractors, self.size)
-        self.layouts[slot] = layout
-        self.room[slot] = room = encode(layout, self.size)
-        self.agent[slot], self.direction[slot], self.steps[slot] = layout.agent, layout.direction, 0
-        self.accepted[slot] = _task(layout.task)[2]
-        self.present[slot] = False
-        self.present[slot, list(layout.goals)] = True
-        if self.obs_type == "symbolic":
-            room[layout.agent] = (AGENT_CODE, AGENT_COLOUR, layout.direction)
-            self.obs[slot] = room
+        task, d, size = self.tasks[slot], self.num_distractors, self.size
+        if seed is not None:
+            room = seeded_room(seed, task, d, size)
+            self.draws[slot] = (seed, task)  # its random numbers, rebuilt if a reset goes on
         else:
-            self.obs[slot] = self.observe(np.array([slot]))[0]
+            draws = self.draws[slot]
+            if draws is None:
+                draws = MinigridDraws(None)
+            elif isinstance(draws, tuple):
+                draws = MinigridDraws(draws[0])
+                draw_layout(draws, self.draws[slot][1], d, size)
+            self.draws[slot] = draws
+            room = drawn(draw_layout(draws, task, d, size), size)
+        self.layouts[slot] = room.layout
+        self.room[slot], self.present[slot], self.accepted[slot] = room.room, room.present, \
+            room.accepted
+        self.agent[slot], self.direction[slot] = room.layout.agent, room.layout.direction
+        self.steps[slot] = 0
+        self.obs[slot] = room.obs if self.obs_type == "symbolic" else \
+            self.observe(np.array([slot]))[0]
 
     def mission(self, slot: int) -> str:
         """Room ``slot``'s mission in BabyAI's wording (``info["mission"]`` of the env)."""
