@@ -32,6 +32,40 @@ def test_egocentric_view_turns_with_the_agent():
         assert kind[0, center, center + 1] >= 0
 
 
+def test_egocentric_view_is_the_room_turned_cell_by_cell():
+    """Against a hand rotation: view cell (row r, column c) shows the room cell r' = reach - r
+    ahead of the agent and c' = c - reach to its right (right of facing (dx, dy) is (-dy, dx)
+    with minigrid's y axis down); beyond the room's edge, a wall."""
+    import numpy as np
+
+    from goalgebra.core.algebra import GOALS
+    from goalgebra.core.rollout import RoomBatch
+
+    rooms = RoomBatch(1, num_distractors=4)
+    obs = []
+    for seed in range(40):
+        rooms.reset_room(0, seed)
+        obs.append(rooms.obs[0].copy())
+    wall, kind = egocentric(torch.as_tensor(np.stack(obs)))
+    names = {"wall": 2, "ball": 6, "key": 5, "box": 7}
+    colours = ["red", "green", "blue", "purple", "yellow", "grey"]
+    for i, o in enumerate(obs):
+        (ax, ay), = np.argwhere(o[..., 0] == 10)
+        dx, dy = [(1, 0), (0, 1), (-1, 0), (0, -1)][o[ax, ay, 2]]
+        for r in range(11):
+            for c in range(11):
+                ahead, right = 5 - r, c - 5
+                x, y = ax + ahead * dx - right * dy, ay + ahead * dy + right * dx
+                if not (0 <= x < 7 and 0 <= y < 7):
+                    assert wall[i, r, c] and kind[i, r, c] == -1
+                    continue
+                code, colour = o[x, y, 0], o[x, y, 1]
+                assert bool(wall[i, r, c]) == (code == names["wall"])
+                types = {v: k for k, v in names.items() if k != "wall"}
+                expected = GOALS.index((colours[colour], types[code])) if code in types else -1
+                assert kind[i, r, c] == expected
+
+
 def test_values_of_the_goals_present_match_every_goals_and_so_do_the_actions():
     """Given the goals present in each room, LearnedValues evaluates those goals only: their
     values are the full evaluation's, the rest are zeros, and the composed policy picks the

@@ -44,6 +44,7 @@ from goalgebra.experiments.executor import run_jobs
 from goalgebra.experiments.records import add_trial, check_setting, load_trials, same_setting
 from goalgebra.options import from_dict, setting, validate
 from goalgebra.translators.finetune import CHECK_EPISODES, SOLVED_SUCCESSES
+from goalgebra.values.dqn import adam
 from goalgebra.values.qnets import GOAL_ATTRIBUTES, egocentric
 
 # --- settings ------------------------------------------------------------------------------------
@@ -179,10 +180,7 @@ class Learner:
         self.net = MissionQNetwork(config, obs_shape).to(config.device)
         self.target = MissionQNetwork(config, obs_shape).to(config.device)
         self.target.load_state_dict(self.net.state_dict())
-        try:  # the fused kernel: a task ~10% faster than the per-tensor loop on a CPU
-            self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, fused=True)
-        except (RuntimeError, ValueError):  # torch < 2.4 fuses on CUDA only
-            self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr)
+        self.optimizer = adam(self.net.parameters(), config.lr)  # fused: a task ~10% faster
         n = config.buffer_size
         self.replay = {"obs": np.zeros((n, *obs_shape), np.uint8), "action": np.zeros(n, np.int64),
                        "reward": np.zeros(n, np.float32),

@@ -151,6 +151,16 @@ class Learner:
         return self.names[0] if len(self.names) == 1 else f"{len(self.names)} value functions"
 
 
+def adam(parameters, lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel where torch has one for the device (on a CPU from torch 2.4;
+    ~1 ms of a 15 ms update here), else the per-tensor loop."""
+    parameters = list(parameters)
+    try:
+        return torch.optim.Adam(parameters, lr=lr, fused=True)
+    except (RuntimeError, ValueError):
+        return torch.optim.Adam(parameters, lr=lr)
+
+
 # --- replay ----------------------------------------------------------------------------------
 
 REPLAY_FIELDS = ("obs", "action", "next_obs", "reached", "present")

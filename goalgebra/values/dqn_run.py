@@ -24,7 +24,15 @@ from goalgebra.core.rollout import ROOMS, RoomBatch, evaluate, summarize
 from goalgebra.options import from_dict
 from goalgebra.storage import CheckpointError
 from goalgebra.values.compose import ComposedPolicy, greedy_actions
-from goalgebra.values.dqn import REPLAY_FIELDS, DQNConfig, Experience, Learner, Replay, learn
+from goalgebra.values.dqn import (
+    REPLAY_FIELDS,
+    DQNConfig,
+    Experience,
+    Learner,
+    Replay,
+    adam,
+    learn,
+)
 from goalgebra.values.exact import ExactValues
 from goalgebra.values.qnets import LearnedValues, build_network
 
@@ -136,8 +144,7 @@ def new_learners(config: DQNConfig) -> list[Learner]:
                        for _ in range(2))
         target.load_state_dict(net.state_dict())
         target.requires_grad_(False)
-        learners.append(Learner(names, net, target, torch.optim.Adam(net.parameters(),
-                                                                      lr=config.lr)))
+        learners.append(Learner(names, net, target, adam(net.parameters(), config.lr)))
     return learners
 
 

@@ -10,6 +10,8 @@ trained ones.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import torch
 from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
@@ -22,30 +24,40 @@ _KIND_OF_CELL = torch.from_numpy(GOAL_OF_CELL)  # [object code, colour code] -> 
 GOAL_ATTRIBUTES = torch.tensor(goal_attributes(), dtype=torch.float32)  # [goals, colours + types]
 
 
+@lru_cache(maxsize=8)
+def _view_cells(w: int, h: int) -> torch.Tensor:
+    """For each agent state (x * h + y) * 4 + direction of a w x h room: the room cell
+    (x * h + y) at each cell of its egocentric view, ``[w * h * 4, K * K]``; ``w * h`` (a
+    cell outside the room) where the view looks past the room's edge."""
+    reach = w - 2
+    ahead = torch.arange(reach, -reach - 1, -1)[:, None]  # rows: distance ahead
+    side = torch.arange(-reach, reach + 1)[None, :]  # columns: to the right
+    xs, ys, ds = (a.reshape(-1, 1, 1) for a in torch.meshgrid(
+        torch.arange(w), torch.arange(h), torch.arange(4), indexing="ij"))
+    dirs = torch.as_tensor(np.stack(DIR_TO_VEC))
+    fx, fy = dirs[ds, 0], dirs[ds, 1]
+    x, y = xs + ahead * fx - side * fy, ys + ahead * fy + side * fx
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    return torch.where(inside, x * h + y, w * h).flatten(1)
+
+
 def egocentric(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The whole room seen from the agent: ``[B, K, K]`` wall and goal-index grids, K = 2W - 3,
-    the agent at the centre facing up (row 0 is farthest ahead). Moving and turning act the
-    same everywhere in this frame, so what is learned in one place holds in all of them."""
+    the agent at the centre facing up (row 0 is farthest ahead), outside the room a wall.
+    Moving and turning act the same everywhere in this frame, so what is learned in one place
+    holds in all of them. One gather through ``_view_cells``."""
     b, w, h, _ = obs.shape
     dev = obs.device
-    codes, colors = obs[..., 0].long(), obs[..., 1].long()
-    agent = torch.argmax((codes == AGENT_CODE).view(b, -1).int(), dim=1)
-    ax, ay = agent // h, agent % h
-    d = obs.reshape(b, -1, 3)[torch.arange(b, device=dev), agent, 2].long()
-    reach = w - 2
-    ahead = torch.arange(reach, -reach - 1, -1, device=dev)[:, None]  # rows: distance ahead
-    side = torch.arange(-reach, reach + 1, device=dev)[None, :]  # columns: to the right
-    dirs = torch.as_tensor(np.stack(DIR_TO_VEC), device=dev)
-    fx, fy = dirs[d, 0][:, None, None], dirs[d, 1][:, None, None]
-    x = ax[:, None, None] + ahead * fx - side * fy
-    y = ay[:, None, None] + ahead * fy + side * fx
-    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
-    xi, yi = x.clamp(0, w - 1), y.clamp(0, h - 1)
-    rows = torch.arange(b, device=dev)[:, None, None]
-    cell_codes, cell_colors = codes[rows, xi, yi], colors[rows, xi, yi]
-    wall = ~inside | (cell_codes == OBJECT_TO_IDX["wall"])
-    kind = torch.where(inside, _KIND_OF_CELL.to(dev)[cell_codes, cell_colors], -1)
-    return wall, kind
+    flat = obs.reshape(b, w * h, 3).long()
+    agent = torch.argmax((flat[..., 0] == AGENT_CODE).int(), dim=1)
+    direction = flat[torch.arange(b, device=dev), agent, 2]
+    cells = _view_cells(w, h).to(dev)[agent * 4 + direction]  # [B, K * K]
+    outside = torch.tensor([[OBJECT_TO_IDX["wall"], 0]], device=dev).expand(b, 2)
+    codes = torch.cat([flat[..., 0], outside[:, :1]], dim=1).gather(1, cells)
+    colors = torch.cat([flat[..., 1], outside[:, 1:]], dim=1).gather(1, cells)
+    k = 2 * w - 3
+    wall = (codes == OBJECT_TO_IDX["wall"]).view(b, k, k)
+    return wall, _KIND_OF_CELL.to(dev)[codes, colors].view(b, k, k)
 
 
 class SharedQNetwork(nn.Module):
