@@ -259,7 +259,7 @@ def _print_table(title: str, report: dict) -> None:
 def _load_translator(model: str):
     from goalgebra.translators.models import load_translator
 
-    return load_translator(model)[0]
+    return load_translator(model, for_reading=True)[0]
 
 
 def cmd_follow(args) -> None:

@@ -204,3 +204,74 @@ def test_a_plain_finetune_makes_a_translator_of_the_whole_language(tmp_path):
 ])
 def test_bad_translator_options_get_one_line(args, message, capsys):
     refused_here(capsys, args, message)
+
+
+@pytest.fixture(scope="module")
+def phrase_folder(tmp_path_factory):
+    """A phrase translator on the pretrained MiniLM whose lexicon has been moved (as a
+    fine-tune moves it), saved."""
+    from goalgebra.translators.models import build_translator
+    from goalgebra.translators.phrase import PhraseConfig
+
+    torch.manual_seed(0)
+    tr = build_translator(PhraseConfig())
+    with torch.no_grad():
+        tr.model.lexicon.weight.normal_(0, 0.5)
+    folder = str(tmp_path_factory.mktemp("phrase") / "t")
+    save_translator(tr, folder, [])
+    return folder
+
+
+READ_BACK = ["pick up the red ball", "pick up a ball that is not red", "fetch any key or a "
+             "green box", "Pick up THE purple thing!", "grab the chartreuse key", "pick up the",
+             "pick up a box, or the blue ball"]
+
+
+def test_a_phrase_translator_loaded_for_reading_reads_as_the_whole_one(phrase_folder):
+    """Without BERT (the word embeddings alone, from the MiniLM file; tokenizers' own reader):
+    the same role log-probabilities, readings, confidences and refusals as the full model."""
+    from goalgebra.translators.models import WordEmbeddings
+
+    full, _ = load_translator(phrase_folder)
+    light, _ = load_translator(phrase_folder, for_reading=True)
+    assert isinstance(light.model.encoder, WordEmbeddings)
+
+    def outcome(tr, mission):
+        try:
+            tr.check_readable(mission)
+            return tr.translate(mission), tr.confidence(mission)
+        except TranslatorError as error:
+            return str(error)
+    for mission in READ_BACK:
+        assert outcome(light, mission) == outcome(full, mission), mission
+        if "chartreuse" not in mission and mission != "pick up the":
+            assert torch.equal(light.role_log_probs(mission), full.role_log_probs(mission))
+    with pytest.raises(TranslatorError, match="for reading only cannot be saved"):
+        save_translator(light, phrase_folder, [])
+
+
+def test_reading_a_phrase_translator_imports_no_transformers(phrase_folder):
+    import subprocess
+    import sys
+
+    code = ("import sys; from goalgebra.translators.models import load_translator; "
+            f"load_translator({phrase_folder!r}, for_reading=True); "
+            "print('transformers' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+    assert out.stdout.strip() == "False"
+
+
+def test_a_phrase_translator_for_reading_checks_its_minilm_base(phrase_folder, tmp_path):
+    import shutil
+
+    folder = str(tmp_path / "copy")
+    shutil.copytree(phrase_folder, folder)
+    meta = json.loads(Path(version_of(folder), "translator.json").read_text())
+    meta["minilm"]["sha256"] = "0" * 64
+    forge(folder, "translator.json", json.dumps(meta).encode())
+    with pytest.raises(TranslatorError, match="other MiniLM weights"):
+        load_translator(folder, for_reading=True)
+    forge(folder, "tokenizer.json", b"{not json")
+    with pytest.raises(TranslatorError, match="cannot load the translator"):
+        load_translator(folder, for_reading=True)
