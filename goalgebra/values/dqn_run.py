@@ -20,7 +20,7 @@ from safetensors import SafetensorError
 
 from goalgebra import storage
 from goalgebra.core.algebra import CONJUNCTIONS, EXTENDED, NUM_GOALS, PRIMITIVES, VALUE_FUNCTIONS
-from goalgebra.core.rollout import ROOMS, RoomBatch, evaluate, summarize
+from goalgebra.core.rollout import RoomBatch, evaluate, summarize
 from goalgebra.options import from_dict
 from goalgebra.storage import CheckpointError
 from goalgebra.values.compose import ComposedPolicy, greedy_actions
@@ -226,6 +226,7 @@ def _load_weights(run: Run, version, with_training_state: bool) -> None:
 # --- the stop rule ----------------------------------------------------------------------------
 
 EVAL_SEED = 10_007  # training-time evaluation rooms; reported results use other seeds
+EVAL_ROOMS = 128  # rooms a stop-rule check steps together
 
 
 def check_seed(env_steps: int) -> int:
@@ -246,7 +247,8 @@ def stop_rule_scores(learner: Learner, config: DQNConfig) -> tuple[float | None,
     negations use MIN. MIN alone ("go to the nearest object") has action gaps too small to
     be a fair test and is not required."""
     values = LearnedValues([learner], config.device)
-    batch = RoomBatch(min(ROOMS, config.eval_episodes), **config.room())
+    rooms = min(EVAL_ROOMS, config.eval_episodes)  # a task's episodes together
+    batch = RoomBatch(rooms, **config.room())
     seed = check_seed(learner.env_steps)
     scores: dict[str, float] = {}
     for name in learner.names:
@@ -264,7 +266,7 @@ def stop_rule_scores(learner: Learner, config: DQNConfig) -> tuple[float | None,
 
     def composed(tasks):
         return evaluate(lambda t: ComposedPolicy(values, t), tasks, config.eval_episodes,
-                        seed=seed, num_envs=min(ROOMS, config.eval_episodes),
+                        seed=seed, num_envs=rooms,
                         **config.room())["mean_success"]
     scores["extended tasks (mean)"] = composed(EXTENDED)
     return composed(CONJUNCTIONS), scores

@@ -91,18 +91,15 @@ def layout_steps(grids: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         if not (new < dist).any():
             break
         dist = new
-    result = []
-    for i in range(n):
-        d = dist[i, :counts[i]].T  # [S, O]
-        steps = np.repeat((d + 2)[:, None, :], NUM_ACTIONS, axis=1)  # staying: 1+moves+pickup
-        steps[:, LEFT] = d[left] + 2
-        steps[:, RIGHT] = d[right] + 2
-        steps[:, FORWARD] = d[forward[i]] + 2
-        face = facing[i, :counts[i]]
-        in_front = face.any(axis=0)  # picking up ends the episode at the object in front
-        steps[in_front, PICKUP] = np.where(face.T[in_front], 1.0, np.inf)
-        result.append((steps, kinds[i]))
-    return result
+    d = dist.transpose(0, 2, 1)  # [N, S, O]
+    steps = np.repeat((d + 2)[:, :, None, :], NUM_ACTIONS, axis=2)  # staying: 1+moves+pickup
+    steps[:, :, LEFT] = d[:, left] + 2
+    steps[:, :, RIGHT] = d[:, right] + 2
+    steps[:, :, FORWARD] = np.take_along_axis(d, forward[:, :, None], axis=1) + 2
+    face = facing.transpose(0, 2, 1)  # [N, S, O]
+    in_front = face.any(axis=2, keepdims=True)  # picking up ends the episode at the object
+    steps[:, :, PICKUP] = np.where(in_front, np.where(face, 1.0, np.inf), steps[:, :, PICKUP])
+    return [(steps[i, ..., :counts[i]].copy(), kinds[i]) for i in range(n)]
 
 
 def returns(steps: np.ndarray, terminal_reward: np.ndarray, rewards: Rewards) -> np.ndarray:
@@ -128,8 +125,8 @@ class ExactValues:
         self.rewards = rewards
         self.cache_size = cache_size
         self._cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-        masks = np.array(ACCEPTS[:len(PRIMITIVE_MASKS)])
-        self._primitive_masks = masks[None, :, :, None]  # [1, 9, G, 1]
+        # [9, G]: 1 where primitive i accepts goal g (its value is MAX's there), else 0 (MIN's)
+        self._primitive_source = np.array(ACCEPTS[:len(PRIMITIVE_MASKS)], dtype=np.int64)
 
     def state_steps(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per observation, ``steps [B, A, O]`` from the agent's state and ``kinds [B, O]``,
@@ -170,13 +167,14 @@ class ExactValues:
             self._goal_values(steps, kinds, np.asarray(task_rewards, dtype=np.float64)))
 
     def _goal_values(self, steps, kinds, task_rewards) -> np.ndarray:
-        g = np.arange(NUM_GOALS)
-        own = kinds[:, None, :] == g[None, :, None]  # [B, G, O]
-        terminal = np.where(own, task_rewards[g][None, :, None], self.rewards.rbar_min)
-        q = returns(steps[:, None, :, :], terminal[:, :, None, :], self.rewards).max(axis=-1)
+        # objects first: the max over a room's few objects is then elementwise, not strided
+        steps = np.moveaxis(steps, -1, 0)  # [O, B, A]
+        own = kinds.T[:, :, None] == np.arange(NUM_GOALS)  # [O, B, G]
+        terminal = np.where(own, task_rewards, self.rewards.rbar_min)
+        q = returns(steps[:, :, None, :], terminal[..., None], self.rewards).max(axis=0)
         if self.rewards.gamma < 1.0:  # never ending the episode may beat a bad ending
             endless = self.rewards.step / (1 - self.rewards.gamma)
-            ends_now = (steps == 1).any(axis=-1)[:, None, :]  # a pickup in front of an object
+            ends_now = (steps == 1).any(axis=0)[:, None, :]  # a pickup in front of an object
             q = np.where(ends_now, q, np.maximum(q, endless))
         return q.astype(np.float32)
 
@@ -189,7 +187,8 @@ class ExactValues:
         q_min = self._goal_values(steps, kinds, np.full(NUM_GOALS, r.failure))
         # numpy, not torch, for arrays this small: torch's thread pool costs more than the op
         # when the other core is busy (2.8 ms a call measured so)
-        prims = torch.from_numpy(np.where(self._primitive_masks, q_max[:, None], q_min[:, None]))
+        goals = np.arange(NUM_GOALS)
+        prims = torch.from_numpy(np.stack([q_min, q_max], 1)[:, self._primitive_source, goals])
         values = {name: prims[:, i] for i, name in enumerate(VALUE_FUNCTIONS[:-2])}
         values["MAX"], values["MIN"] = torch.from_numpy(q_max), torch.from_numpy(q_min)
         return values
