@@ -77,7 +77,7 @@ class DQNConfig:
     eps_steps: int = setting(60_000, "env steps over which epsilon anneals", minimum=1)
     rbar_min: float = setting(-0.1, "goal-oriented penalty for ending at another goal")
     hidden: int = setting(256, "hidden units of the shared network", minimum=1)
-    eval_every: int = setting(20_000, "env steps between stop-rule checks", minimum=1)
+    eval_every: int = setting(10_000, "env steps between stop-rule checks", minimum=1)
     eval_episodes: int = setting(100, "episodes per task in a stop-rule check, in rooms new "
                                       "at every check", minimum=1)
     target_success: float = setting(0.98, "stop once every required task reaches this",
