@@ -4,10 +4,10 @@
     .venv/bin/python benchmarks/bench_env.py [--repeats 5] [--steps 100000] [--run DIR]
 
 Prints a Markdown table of median env steps per second (episode resets included: with a
-composed policy episodes last ~5 steps, so drawing rooms counts) and of the time of a 50-rollout
-env reward. "minigrid rooms" is the batch as it was before the engine: one ``PickUpObjEnv``
-per room, reset and stepped by minigrid. With ``--run`` (a train-values folder) also the learned
-composed policy. Ratios are of medians from this one run.
+composed policy episodes last ~5 steps, so drawing rooms counts) and of the time of a
+50-rollout env reward, every room drawn anew. "minigrid rooms" is the batch as it was before
+the engine: one ``PickUpObjEnv`` per room, reset and stepped by minigrid. With ``--run`` (a
+train-values folder) also the learned composed policy. Ratios are of medians from this run.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import torch
 import goalgebra  # noqa: F401  (registers the environments)
 from goalgebra.core.algebra import CONJUNCTIONS
 from goalgebra.core.env import PickUpObjEnv
-from goalgebra.core.rollout import RoomBatch
+from goalgebra.core.rollout import RoomBatch, seeded_room
 from goalgebra.translators.feedback import env_reward
 from goalgebra.values.compose import ComposedPolicy
 from goalgebra.values.dqn_run import values_of
@@ -139,8 +139,11 @@ def main() -> None:
     print(f"| case | median of {args.repeats} | min | max |")
     print("|---|---:|---:|---:|")
     medians = {}
+    def fresh(case):  # every room drawn anew: RoomBatch keeps seeded rooms it has drawn
+        seeded_room.cache_clear()
+        return case()
     for name, case in {**cases, **timed}.items():
-        runs = [case() for _ in range(args.repeats)]
+        runs = [fresh(case) for _ in range(args.repeats)]
         medians[name] = statistics.median(runs)
         unit = "ms" if name in timed else "env steps/s"
         fmt = ".1f" if name in timed else ",.0f"
