@@ -46,6 +46,8 @@ def test_the_speed_benchmarks_run(tiny_values, tmp_path):
                                             "--out", str(tmp_path / "t.json"))
     assert "MB" in script("translator_checkpoint_size.py")
     assert "| parse pickup_red |" in script("bench_startup.py", "--repeats", "1")
+    assert "minigrid rooms / RoomBatch" in script("bench_control_step.py", "--steps", "1",
+                                                  "--repeats", "1")
 
 
 @pytest.mark.slow
