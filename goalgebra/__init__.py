@@ -6,14 +6,15 @@
 
 The stages are subpackages, each importing only those before it: ``core`` (algebra, room,
 rollouts), ``values``, ``translators``, ``experiments``. The public names below are loaded on
-first use, so that ``import goalgebra`` (and ``goalgebra parse``) does not import torch.
+first use, so that ``import goalgebra`` (and ``goalgebra parse``) imports neither torch nor
+gymnasium.
 """
 
 from importlib import import_module
 
-from goalgebra.core.registry import register_envs
+from goalgebra.core.registry import register_when_imported
 
-register_envs()
+register_when_imported()  # the gymnasium ids, registered when gymnasium is imported
 
 _PUBLIC = {
     "parse": "goalgebra.core.algebra", "describe": "goalgebra.core.algebra",

@@ -128,3 +128,8 @@ def test_parse_help_and_refusals_import_no_torch():
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                             timeout=120)
     assert result.stdout.strip() == "[]", result.stdout + result.stderr
+    light = script.replace("    main(['evaluate', '--episodes', '0'])\n", "").replace(
+        "('torch', 'transformers')", "('torch', 'gymnasium')")
+    result = subprocess.run([sys.executable, "-c", light], capture_output=True, text=True,
+                            timeout=120)
+    assert result.stdout.strip() == "[]", result.stdout + result.stderr  # nor gymnasium

@@ -59,6 +59,26 @@ def test_registered_ids_and_checker():
     check_env(PickUpObjEnv())
 
 
+@pytest.mark.parametrize("imports", ["import goalgebra; import gymnasium as gym",
+                                     "import gymnasium as gym; import goalgebra",
+                                     "import goalgebra; from gymnasium import spaces; "
+                                     "import gymnasium as gym"])
+def test_the_ids_are_registered_whichever_is_imported_first(imports):
+    """``import goalgebra`` does not import gymnasium, yet its ids are there once it is."""
+    import subprocess
+    import sys
+
+    script = (f"import sys\n{imports}\n"
+              "print(sorted(k for k in gym.registry if k.startswith('goalgebra/')))\n"
+              "print(gym.make('goalgebra/PickUpObj-4Dist-v0').reset(seed=0)[0].shape)")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split("\n")[:2] == [
+        "['goalgebra/PickUpObj-4Dist-v0', 'goalgebra/PickUpObj-v0', "
+        "'goalgebra/PickUpObjRGB-4Dist-v0', 'goalgebra/PickUpObjRGB-v0']", "(7, 7, 3)"]
+
+
 def test_seeded_resets_are_reproducible():
     a, b = PickUpObjEnv(num_distractors=4), PickUpObjEnv(num_distractors=4)
     for seed in range(20):
