@@ -212,11 +212,15 @@ def load_translator(folder: str, for_reading: bool = False) -> tuple[AlgebraDeco
     except Exception as error:  # safetensors and torch raise several kinds for a bad file
         raise TranslatorError(f"{path}/model.safetensors does not load: "
                               f"{storage.first_line(error)}") from None
+    _check_finite(translator, path)
+    return translator, meta
+
+
+def _check_finite(translator: AlgebraDecoder, path: str) -> None:
     bad = next((n for n, p in translator.model.named_parameters()
                 if not torch.isfinite(p).all()), None)
     if bad is not None:
         raise TranslatorError(f"{path}/model.safetensors holds non-finite weights ({bad})")
-    return translator, meta
 
 
 def _from_minilm(translator: AlgebraDecoder, meta: dict, path: str) -> set[str]:
@@ -346,10 +350,7 @@ def _phrase_for_reading(config: PhraseConfig, path: str, meta: dict) -> PhraseTr
     except Exception as error:  # safetensors and torch raise several kinds for a bad file
         raise TranslatorError(f"{path}/model.safetensors does not load: "
                               f"{storage.first_line(error)}") from None
-    bad = next((n for n, p in translator.model.named_parameters()
-                if not torch.isfinite(p).all()), None)
-    if bad is not None:
-        raise TranslatorError(f"{path}/model.safetensors holds non-finite weights ({bad})")
+    _check_finite(translator, path)
     return translator
 
 
