@@ -71,7 +71,8 @@ OBJECT_CLASSES = {"box": SealedBox, "ball": Ball, "key": Key}
 
 
 @lru_cache(maxsize=16)
-def _empty_room(width: int, height: int) -> np.ndarray:
+def empty_room(width: int, height: int) -> np.ndarray:
+    """The encoding of a room with walls only, ``uint8 [width, height, 3]`` (cached: copy it)."""
     room = np.zeros((width, height, 3), dtype=np.uint8)
     room[..., 0] = OBJECT_TO_IDX["empty"]
     room[[0, -1], :] = room[:, [0, -1]] = (OBJECT_TO_IDX["wall"], COLOR_TO_IDX["grey"], 0)
@@ -235,7 +236,7 @@ class PickUpObjEnv(RoomGridLevel):
 
     def _encode_room(self) -> np.ndarray:
         """``grid.encode()`` of the room, from its few objects rather than cell by cell."""
-        room = _empty_room(self.width, self.height).copy()
+        room = empty_room(self.width, self.height).copy()
         for obj in self.room_grid[0][0].objs:
             room[obj.cur_pos[0], obj.cur_pos[1]] = obj.encode()
         return room

@@ -43,6 +43,7 @@ from goalgebra.core.env import (
     ROOM_SIZE,
     Rewards,
     check_room,
+    empty_room,
     objects_reachable,
 )
 
@@ -114,15 +115,6 @@ class Layout:
     cells: tuple[tuple[int, int], ...]  # each object's (x, y)
     agent: tuple[int, int]
     direction: int
-
-
-@lru_cache(maxsize=16)
-def empty_room(size: int) -> np.ndarray:
-    """The encoding of a room with walls only, ``uint8 [size, size, 3]``."""
-    room = np.zeros((size, size, 3), dtype=np.uint8)
-    room[..., 0] = EMPTY
-    room[[0, -1], :] = room[:, [0, -1]] = (WALL, COLOR_TO_IDX["grey"], 0)
-    return room
 
 
 @lru_cache(maxsize=64)
@@ -206,7 +198,7 @@ def seeded_room(seed: int, task: str | Expr | None, num_distractors: int, size: 
 
 def encode(layout: Layout, size: int) -> np.ndarray:
     """The room's encoding without the agent, as ``Grid.encode`` writes it."""
-    room = empty_room(size).copy()
+    room = empty_room(size, size).copy()
     for g, (x, y) in zip(layout.goals, layout.cells, strict=True):
         color, type_ = GOALS[g]
         room[x, y] = (OBJECT_TO_IDX[type_], COLOR_TO_IDX[color], 0)
@@ -256,7 +248,7 @@ class RoomBatch:
         self.num_distractors, self.size, self.max_steps = num_distractors, room_size, max_steps
         self.obs_type, self.rewards = obs_type, rewards
         n = num_envs
-        self.room = np.repeat(empty_room(room_size)[None], n, axis=0)
+        self.room = np.repeat(empty_room(room_size, room_size)[None], n, axis=0)
         self.agent = np.ones((n, 2), dtype=np.int64)
         self.direction = np.zeros(n, dtype=np.int64)
         self.steps = np.zeros(n, dtype=np.int64)
