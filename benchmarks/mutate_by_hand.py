@@ -29,6 +29,8 @@ T_VALUES = ["tests/test_exact.py", "tests/test_rollout.py", "tests/test_feedback
 T_DQN = ["tests/test_dqn.py"]
 T_SOLVED = ["tests/test_finetune.py", "tests/test_phrase.py"]
 T_SERIAL = ["tests/test_records.py"]
+STAGES, SEQUENCES = "goalgebra/values/stages.py", "goalgebra/core/sequences.py"
+ALGEBRA, T_SEQ = "goalgebra/core/algebra.py", ["tests/test_sequences.py"]
 
 # (name, file, original, mutant, tests)
 MUTANTS = [
@@ -80,7 +82,8 @@ MUTANTS = [
     ("env: a pickup does not end the episode", ENV, "terminated = goal != NO_GOAL",
      "terminated = False", T_ENV),
     ("env: the target always the first accepted kind", ENV,
-     "kinds = [accepted[self._rand_int(0, len(accepted))]]", "kinds = [accepted[0]]", T_ENV),
+     "self._place([accepted[self._rand_int(0, len(accepted))]])", "self._place([accepted[0]])",
+     T_ENV),
     ("env: any pickup reported a success", ENV,
      '"success": goal != NO_GOAL and bool(self._accepted >> goal & 1)',
      '"success": goal != NO_GOAL', T_ENV),
@@ -149,6 +152,32 @@ MUTANTS = [
      "zero[:, 0].round(3)", T_SERIAL),
     ("serial: a flat step counted as a dip", SERIAL, "np.sum(np.diff(z) < 0)",
      "np.sum(np.diff(z) <= 0)", T_SERIAL),
+    ("stages: planner moves cost nothing", STAGES, "np.minimum(dist, 1 + np.minimum(\n",
+     "np.minimum(dist, 0 + np.minimum(\n", T_SEQ),
+    ("stages: planner pickup costs nothing", STAGES,
+     "np.minimum(dist, 1 + to_go(stage + 1, taken | {o}))",
+     "np.minimum(dist, to_go(stage + 1, taken | {o}))", T_SEQ),
+    ("stages: planner walks through picked objects' cells never", STAGES,
+     "free[list(taken)] = True", "free[list(taken)] = False", T_SEQ),
+    ("stages: planner ignores what a stage accepts", STAGES,
+     "if o in taken or not accepts[stage][goals[o]]:", "if o in taken:", T_SEQ),
+    ("stages: planner picks an object twice", STAGES,
+     "if o in taken or not accepts[stage][goals[o]]:", "if not accepts[stage][goals[o]]:",
+     T_SEQ),
+    ("stages: lookahead ignores the later stages", STAGES,
+     "score[rooms, goals] += self._plan(after, stage + 1)[0]", "score[rooms, goals] += 0",
+     T_SEQ),
+    ("stages: a wrong pickup does not fail", ENV,
+     "reward, terminated = self.rewards.failure, True",
+     "reward, terminated = self.rewards.failure, False", T_SEQ),
+    ("stages: a stage's steps run on into the next", ENV,
+     "self.stage, self.stage_steps = self.stage + 1, 0",
+     "self.stage, self.stage_steps = self.stage + 1, self.stage_steps", T_SEQ),
+    ("stages: 'after' keeps the stated order", SEQUENCES,
+     '[match["first"], *rest] if order == "first" else', '[*rest, match["first"]] if order == '
+     '"first" else', T_SEQ),
+    ("stages: 'then' above 'or'", ALGEBRA, "start: disj (THEN disj)*", "start: conj (THEN conj)*",
+     T_SEQ),
 ]
 
 

@@ -24,6 +24,7 @@ from goalgebra.core.algebra import (
     normal_form,
     parse,
     parse_mission,
+    parse_sequence,
     satisfiable,
     truth_of,
 )
@@ -209,7 +210,10 @@ def _quiet(args):
 
 
 def cmd_parse(args) -> None:
-    expr = parse(args.expression)
+    stages = parse_sequence(args.expression)
+    if len(stages) > 1:
+        return _parse_sequence(args, stages)
+    expr = stages[0]
     goals = goal_indices(expr)
     report = {"canonical": canonical(expr), "normal_form": str(normal_form(expr)),
               "goals": [goal_name(g) for g in goals], "mission": describe(expr)}
@@ -220,6 +224,23 @@ def cmd_parse(args) -> None:
     print(f"normal form: {report['normal_form']}")
     print(f"mission:     {report['mission']}")
     print(f"goals ({len(goals)}): {', '.join(report['goals'])}")
+
+
+def _parse_sequence(args, stages) -> None:
+    from goalgebra.core.sequences import canonical_sequence, describe_sequence
+
+    report = {"canonical": canonical_sequence(stages),
+              "normal_form": " then ".join(str(normal_form(s)) for s in stages),
+              "mission": describe_sequence(stages),
+              "stages": [[goal_name(g) for g in goal_indices(s)] for s in stages]}
+    if args.json:
+        print(json.dumps(report))
+        return
+    print(f"canonical:   {report['canonical']}")
+    print(f"normal form: {report['normal_form']}")
+    print(f"mission:     {report['mission']}")
+    for k, goals in enumerate(report["stages"], 1):
+        print(f"stage {k} goals ({len(goals)}): {', '.join(goals)}")
 
 
 def _tasks(spec: str) -> tuple[str, ...]:
@@ -233,6 +254,8 @@ def cmd_evaluate(args) -> None:
     from goalgebra.values.compose import ComposedPolicy
 
     values, room = _values(args)
+    if args.tasks == "sequences" or " then " in f" {args.tasks.lower()} ":
+        return _evaluate_sequences(args, values, room)
     report = evaluate(lambda task: ComposedPolicy(values, task), _tasks(args.tasks),
                       args.episodes, seed=args.seed, num_envs=args.envs,
                       num_distractors=args.distractors, room_size=args.room_size, **room)
@@ -243,15 +266,43 @@ def cmd_evaluate(args) -> None:
                  f"episodes per task, seed {args.seed}", report)
 
 
-def _print_table(title: str, report: dict) -> None:
+def _evaluate_sequences(args, values, room) -> None:
+    """``evaluate --tasks sequences`` (the public set of missions in time) or one sequence."""
+    from goalgebra.core.sequences import canonical_sequence, sequence_evaluation
+    from goalgebra.values.stages import SequencePolicy, evaluate_sequences
+
+    if args.tasks == "sequences":
+        sequences = list(dict.fromkeys(truth for *_, truth in sequence_evaluation()))
+    else:
+        sequences = [canonical_sequence(args.tasks)]
+    if room.get("obs_type", "symbolic") != "symbolic" and not args.greedy_stages:
+        raise UsageError("the lookahead needs symbolic observations: pass --greedy-stages")
+    report = evaluate_sequences(
+        lambda stages: SequencePolicy(values, stages, lookahead=not args.greedy_stages),
+        sequences, args.episodes, seed=args.seed, num_envs=args.envs,
+        num_distractors=args.distractors, room_size=args.room_size, **room)
+    if args.json:
+        print(json.dumps(report))
+        return
+    acting = "greedy stages" if args.greedy_stages else "lookahead"
+    _print_table(f"{args.policy} policy, {acting}, {args.distractors} distractor(s), "
+                 f"{args.episodes} episodes per sequence, seed {args.seed}", report,
+                 planner=True)
+    print(f"steps over the exact planner's (solved episodes): "
+          f"{report['mean_steps_over_planner']:.3f}")
+
+
+def _print_table(title: str, report: dict, planner: bool = False) -> None:
     from rich.console import Console
     from rich.table import Table
 
     table = Table(title=title)
-    for column, justify in (("task", "left"), ("success", "right"), ("mean steps", "right")):
+    columns = [("task", "left"), ("success", "right"), ("mean steps", "right")]
+    for column, justify in columns + [("planner steps", "right")] * planner:
         table.add_column(column, justify=justify)
     for task, r in report["tasks"].items():
-        table.add_row(task, f"{r['success']:.3f}", f"{r['mean_steps']:.2f}")
+        table.add_row(task, f"{r['success']:.3f}", f"{r['mean_steps']:.2f}",
+                      *[f"{r['planner_steps']:.2f}"] * planner)
     table.add_row("[bold]mean[/bold]", f"[bold]{report['mean_success']:.3f}[/bold]", "")
     Console().print(table)
 
@@ -263,40 +314,64 @@ def _load_translator(model: str):
 
 
 def cmd_follow(args) -> None:
-    from goalgebra.core.env import PickUpObjEnv
-    from goalgebra.values.compose import ComposedPolicy, act_out
-
     if args.gif and not os.path.isdir(os.path.dirname(os.path.abspath(args.gif))):
         raise UsageError(f"cannot write {args.gif}: its folder does not exist")
-    expr = _read_mission(args)
+    stages = _read_mission(args)
     values, room = _values(args)
-    env = PickUpObjEnv(task=expr, num_distractors=args.distractors, room_size=args.room_size,
-                       **room)
-    episode = act_out(ComposedPolicy(values, expr), env, args.seed, frames=bool(args.gif))
+    if len(stages) > 1:
+        from goalgebra.core.env import PickUpSeqEnv
+        from goalgebra.core.sequences import canonical_sequence
+        from goalgebra.values.stages import SequencePolicy, act_out_sequence
+
+        env = PickUpSeqEnv(stages, num_distractors=args.distractors,
+                           room_size=args.room_size, **room)
+        policy = SequencePolicy(values, stages, lookahead=room.get("obs_type") != "rgb")
+        episode = act_out_sequence(policy, env, args.seed, frames=bool(args.gif))
+        expression = canonical_sequence(stages)
+    else:
+        from goalgebra.core.env import PickUpObjEnv
+        from goalgebra.values.compose import ComposedPolicy, act_out
+
+        env = PickUpObjEnv(task=stages[0], num_distractors=args.distractors,
+                           room_size=args.room_size, **room)
+        episode = act_out(ComposedPolicy(values, stages[0]), env, args.seed,
+                          frames=bool(args.gif))
+        expression = canonical(stages[0])
     picked = "nothing" if episode["goal"] < 0 else goal_name(episode["goal"])
-    print(f"mission:    {args.mission}\nexpression: {canonical(expr)}\n"
+    print(f"mission:    {args.mission}\nexpression: {expression}\n"
           f"room:       {episode['mission']}\nresult:     "
           f"{'success' if episode['success'] else 'failure'} in {episode['steps']} steps "
-          f"(picked up {picked})")
+          f"(picked up {picked}{' last' if len(stages) > 1 else ''})")
+    if len(stages) > 1:
+        plan = episode["planner_steps"]
+        print(f"stages:     {episode['stages_done']} of {len(stages)} done"
+              + (f"; the exact planner needs {plan:.0f} steps" if plan is not None else ""))
     if args.gif:
         storage.write_gif(args.gif, episode["frames"])
         print(f"gif:        {args.gif}")
 
 
-def _read_mission(args):
-    """The expression follow acts on: read by the mission grammar, or by the translator
-    (refusing what it cannot read)."""
+def _read_mission(args) -> tuple:
+    """The stages follow acts on (one for a mission not in time): each read by the mission
+    grammar, or by the translator (refusing what it cannot read)."""
+    from goalgebra.core.sequences import split_stages
+
+    missions = split_stages(args.mission)
     if args.grammar_parser:
-        return satisfiable(parse_mission(args.mission))
+        return tuple(satisfiable(parse_mission(m)) for m in missions)
     model = args.model or DEFAULT_TRANSLATOR
     if not os.path.exists(model):
         raise UsageError(f"no translator in {model}: make one with `goalgebra reproduce` "
                          "or `goalgebra finetune`, or pass --model DIR or --grammar-parser")
     translator = _load_translator(model)
-    translator.check_readable(args.mission)
-    text, prob = translator.translate(args.mission)
-    print(f"translated: {text} (probability {prob:.3f})")
-    return satisfiable(parse(text))
+    stages = []
+    for mission in missions:
+        translator.check_readable(mission)
+        text, prob = translator.translate(mission)
+        where = f" ({mission})" if len(missions) > 1 else ""
+        print(f"translated: {text} (probability {prob:.3f}){where}")
+        stages.append(satisfiable(parse(text)))
+    return tuple(stages)
 
 
 def cmd_train_values(args) -> None:
@@ -415,10 +490,17 @@ def cmd_plot(args) -> None:
 
 
 def cmd_translate(args) -> None:
+    from goalgebra.core.sequences import split_stages
+
+    missions = split_stages(args.mission)  # one, unless the mission is in time
     translator = _load_translator(args.model)
-    translator.check_readable(args.mission)
-    text, prob = translator.translate(args.mission)
-    print(f"{text}\t{prob:.4f}")
+    texts, prob = [], 1.0
+    for mission in missions:
+        translator.check_readable(mission)
+        text, p = translator.translate(mission)
+        texts.append(text if len(missions) == 1 else canonical(text))
+        prob *= p
+    print(f"{' then '.join(texts)}\t{prob:.4f}")
 
 
 # --- the parser ------------------------------------------------------------------------------
@@ -546,7 +628,10 @@ def _train_values_options(p: argparse.ArgumentParser) -> None:
 def _evaluate_options(p: argparse.ArgumentParser) -> None:
     _value_options(p)
     p.add_argument("--tasks", default="conjunctions",
-                   help=f"{', '.join(TASK_SETS)}, or one expression (default: conjunctions)")
+                   help=f"{', '.join(TASK_SETS)}, sequences (the missions in time), or one "
+                        "expression or sequence ('... then ...') (default: conjunctions)")
+    p.add_argument("--greedy-stages", action="store_true",
+                   help="sequences: act greedily on each stage, no lookahead")
     _room_options(p, episodes=200)
     from goalgebra.core.rollout import ROOMS
 
@@ -569,7 +654,8 @@ def _table_options(p: argparse.ArgumentParser) -> None:
 
 
 def _parse_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("expression", help="e.g. 'pickup_ball and not pickup_red'")
+    p.add_argument("expression", help="e.g. 'pickup_ball and not pickup_red', or stages "
+                                      "joined by 'then'")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(command_fn=cmd_parse)
 

@@ -76,7 +76,9 @@ def test_the_ids_are_registered_whichever_is_imported_first(imports):
     assert result.returncode == 0, result.stderr
     assert result.stdout.split("\n")[:2] == [
         "['goalgebra/PickUpObj-4Dist-v0', 'goalgebra/PickUpObj-v0', "
-        "'goalgebra/PickUpObjRGB-4Dist-v0', 'goalgebra/PickUpObjRGB-v0']", "(7, 7, 3)"]
+        "'goalgebra/PickUpObjRGB-4Dist-v0', 'goalgebra/PickUpObjRGB-v0', "
+        "'goalgebra/PickUpSeq-4Dist-v0', 'goalgebra/PickUpSeq-v0', 'goalgebra/PickUpSeqRGB-v0']",
+        "(7, 7, 3)"]
 
 
 def test_seeded_resets_are_reproducible():

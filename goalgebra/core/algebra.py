@@ -4,7 +4,8 @@ An expression is built from the 9 primitives (``pickup_<type>``, ``pickup_<colou
 ``and``, ``or``, ``not`` and parentheses. Its meaning is the set of goals (object kinds) it
 accepts; two expressions are equivalent when they accept the same goals, which is the
 paper's "perfect feedback". This module also words any task as a mission in BabyAI's style
-and reads such missions back.
+and reads such missions back. ``then``, of lowest precedence, joins expressions into a
+sequence of stages (``parse_sequence``; missions in time are ``goalgebra.core.sequences``).
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ class Or(_Node):
 Expr = Prim | Not | And | Or
 
 _EXPRESSION_GRAMMAR = r"""
-?start: disj
+start: disj (THEN disj)*
 ?disj: disj _OR conj -> or_
      | conj
 ?conj: conj _AND neg -> and_
@@ -100,12 +101,13 @@ _EXPRESSION_GRAMMAR = r"""
 _OR.2: /or\b/i
 _AND.2: /and\b/i
 _NOT.2: /not\b/i
-NAME: /(?!(and|or|not)\b)[A-Za-z_][A-Za-z0-9_]*/i
+THEN.2: /then\b/i
+NAME: /(?!(and|or|not|then)\b)[A-Za-z_][A-Za-z0-9_]*/i
 %ignore /\s+/
 """
 
 _READABLE = {"NAME": "a primitive", "_NOT": "'not'", "LPAR": "'('", "RPAR": "')'",
-             "_AND": "'and'", "_OR": "'or'", "$END": "end of text"}
+             "_AND": "'and'", "_OR": "'or'", "THEN": "'then'", "$END": "end of text"}
 
 
 class _ToExpr(lark.Transformer):
@@ -124,6 +126,9 @@ class _ToExpr(lark.Transformer):
 
     def or_(self, items):
         return Or(items[0], items[1])
+
+    def start(self, items):  # the stages, and each 'then' between them (for its column)
+        return items
 
 
 _expression_parser = lark.Lark(_EXPRESSION_GRAMMAR, parser="lalr")
@@ -146,6 +151,21 @@ def parse(text: str) -> Expr:
 
     Raises AlgebraError with the column of the problem.
     """
+    stages, thens = _parse_stages(text)
+    if thens:
+        raise AlgebraError(f"'then' at column {thens[0].column}: a sequence of stages, not one "
+                           "expression")
+    return stages[0]
+
+
+@lru_cache(maxsize=4096)
+def parse_sequence(text: str) -> tuple[Expr, ...]:
+    """Parse stages joined by ``then`` (lowest precedence), such as ``pickup_red and
+    pickup_ball then pickup_key and not pickup_blue``; one expression is a sequence of one."""
+    return tuple(_parse_stages(text)[0])
+
+
+def _parse_stages(text: str) -> tuple[list[Expr], list[lark.Token]]:
     if not isinstance(text, str):
         raise AlgebraError(f"expression must be text, not {type(text).__name__}")
     if not text.strip():
@@ -155,8 +175,7 @@ def parse(text: str) -> Expr:
         raise AlgebraError(f"expression too long ({count:,} tokens; at most "
                            f"{MAX_EXPRESSION_TOKENS}): {_quoted(text)}")
     try:
-        tree = _expression_parser.parse(text)
-        return _ToExpr().transform(tree)
+        items = _ToExpr().transform(_expression_parser.parse(text))
     except lark.exceptions.VisitError as error:
         raise error.orig_exc from None
     except lark.exceptions.UnexpectedCharacters as error:
@@ -169,6 +188,8 @@ def parse(text: str) -> Expr:
             raise AlgebraError(f"expression ends too early{_expected(error)}") from None
         raise AlgebraError(f"unexpected {str(error.token)!r} at column {error.column}"
                            f"{_expected(error)}") from None
+    return ([i for i in items if not isinstance(i, lark.Token)],
+            [i for i in items if isinstance(i, lark.Token)])
 
 
 def as_expr(task: str | Expr) -> Expr:

@@ -216,10 +216,16 @@ class PickUpObjEnv(RoomGridLevel):
         if self.task is None:
             self.task = as_expr(CONJUNCTIONS[self._rand_int(0, len(CONJUNCTIONS))])
         accepted = goal_indices(self.task)
-        kinds = [accepted[self._rand_int(0, len(accepted))]]
-        kinds += [self._rand_int(0, NUM_GOALS) for _ in range(self.num_distractors)]
-        # As BabyAI's PickupDist: objects first (not next to the room's centre), then the agent,
-        # never right in front of an object.
+        self.room_goals = self._place([accepted[self._rand_int(0, len(accepted))]])
+        self.mission = describe(self.task, self.room_goals)
+        self._accepted = goal_mask(self.task)
+        self._task_text = canonical(self.task)
+
+    def _place(self, targets: list[int]) -> tuple[int, ...]:
+        """Draw the distractors' kinds after the targets', then place the objects and the agent
+        as BabyAI's PickupDist does: objects first (not next to the room's centre), then the
+        agent, never right in front of an object. Every kind, the targets first."""
+        kinds = targets + [self._rand_int(0, NUM_GOALS) for _ in range(self.num_distractors)]
         for k in kinds:
             color, type_ = GOALS[k]
             self.place_in_room(0, 0, OBJECT_CLASSES[type_](color))
@@ -227,12 +233,9 @@ class PickUpObjEnv(RoomGridLevel):
         self._static = self._encode_room()  # the room is static: encode it once
         if not self.objects_reachable():
             raise RejectSampling("an object cannot be reached without moving another")
-        self.room_goals = tuple(kinds)  # the target first
-        self.mission = describe(self.task, self.room_goals)
-        self._accepted = goal_mask(self.task)
-        self._task_text = canonical(self.task)
         self._present = np.zeros(NUM_GOALS, dtype=bool)
         self._present[kinds] = True
+        return tuple(int(k) for k in kinds)
 
     def _encode_room(self) -> np.ndarray:
         """``grid.encode()`` of the room, from its few objects rather than cell by cell."""
@@ -287,3 +290,138 @@ class PickUpObjEnv(RoomGridLevel):
         x, y = self.agent_pos
         obs[x, y] = (AGENT_CODE, COLOR_TO_IDX["red"], self.agent_dir)
         return obs
+
+
+class PickUpSeqEnv(PickUpObjEnv):
+    """
+    ## Description
+
+    The PickUpObj room with a mission in time: a sequence of 2 or 3 stages, each a Boolean
+    task, e.g. ``pickup_red and pickup_ball then pickup_key and not pickup_blue``. Picking up an
+    object the current stage accepts removes it and moves on to the next stage; picking up any
+    other object fails the episode. The room holds one object drawn for each stage (from the
+    kinds that stage accepts) and ``num_distractors`` others; as BabyAI, layouts in which an
+    object cannot be reached without moving another are redrawn, so every stage can still be
+    met after the earlier ones (removing an object only frees cells, and each stage keeps its
+    own object when each earlier stage takes its own).
+
+    ## Mission Space
+
+    BabyAI's wording of sequences: "pick up the red ball, then pick up a key that is not blue"
+    (``wording="then"``), or "after" ("pick up a key ... after you pick up the red ball"),
+    "before", "first", "and then" (``sequences.SEQUENCE_WORDINGS``). ``env.stages`` holds the
+    stages; ``info["task"]`` the canonical text, ``info["stage"]`` the current stage's index.
+
+    ## Action Space
+
+    minigrid's 7 actions, as ``PickUpObjEnv``.
+
+    ## Observation
+
+    As ``PickUpObjEnv`` (symbolic or 84 x 84 RGB); objects picked up are gone from it.
+
+    ## Rewards
+
+    +2 for the pickup that completes the last stage; -0.1 for a wrong pickup and for every other
+    step, the pickups that complete earlier stages included (``Rewards``).
+
+    ## Termination
+
+    Success when the last stage is done, failure on a pickup the current stage does not accept.
+    Truncated when a stage has taken ``max_steps`` (50) steps.
+
+    ## Registered Configurations
+
+    - ``goalgebra/PickUpSeq-v0``: 1 distractor, symbolic observation
+    - ``goalgebra/PickUpSeq-4Dist-v0``: 4 distractors, symbolic observation
+    - ``goalgebra/PickUpSeqRGB-v0``: 1 distractor, 84 x 84 RGB observation
+
+    Without a sequence, each episode's is ``num_stages`` distinct conjunctions, drawn uniformly;
+    ``reset(options={"task": ...})`` sets it from that episode on.
+    """
+
+    def __init__(self, task=None, num_distractors: int = DISTRACTORS,
+                 room_size: int = ROOM_SIZE, max_steps: int = MAX_STEPS,
+                 obs_type: str = "symbolic", rewards: Rewards = PAPER_REWARDS,
+                 render_mode: str | None = None, num_stages: int = 2,
+                 wording: str = "then"):
+        from goalgebra.core.sequences import MAX_STAGES, SEQUENCE_WORDINGS, as_stages
+
+        if not 1 <= num_stages <= MAX_STAGES:
+            raise ValueError(f"num_stages must be 1 to {MAX_STAGES}, not {num_stages}")
+        if wording not in SEQUENCE_WORDINGS:
+            raise ValueError(f"wording must be one of {SEQUENCE_WORDINGS}, not {wording!r}")
+        self._fixed_stages = None if task is None else as_stages(task)
+        stages = len(self._fixed_stages) if self._fixed_stages else num_stages
+        check_room(0, room_size, obs_type)
+        if not 0 <= num_distractors < (room_size - 2) ** 2 // 3 + 1 - stages:
+            raise ValueError(f"{stages} stages and {num_distractors} distractors do not fit a "
+                             f"room of size {room_size}")
+        self.num_stages, self.wording = num_stages, wording
+        self.stages = self._fixed_stages
+        self.stage = 0
+        super().__init__(None, num_distractors, room_size, max_steps, obs_type, rewards,
+                         render_mode)
+        self.stage_limit, self.max_steps = max_steps, 10**9  # truncation is per stage
+
+    def gen_mission(self) -> None:
+        from goalgebra.core.sequences import as_stages, canonical_sequence, describe_sequence
+
+        stages = self._fixed_stages
+        if stages is None:  # distinct conjunctions
+            picks: list[int] = []
+            while len(picks) < self.num_stages:
+                k = self._rand_int(0, len(CONJUNCTIONS))
+                if k not in picks:
+                    picks.append(k)
+            stages = as_stages(tuple(CONJUNCTIONS[k] for k in picks))
+        targets = []
+        for stage in stages:
+            accepted = goal_indices(stage)
+            targets.append(accepted[self._rand_int(0, len(accepted))])
+        self.room_goals = self._place(targets)  # each stage's object, then the distractors
+        self.stages, self.stage, self.stage_steps = stages, 0, 0
+        self.mission = describe_sequence(stages, self.room_goals, self.wording)
+        self._masks = [goal_mask(s) for s in stages]
+        self._task_text = canonical_sequence(stages)
+        self.task = stages[0]
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options and "task" in options:
+            from goalgebra.core.sequences import as_stages
+
+            self._fixed_stages = as_stages(options["task"])
+        obs, _ = super(RoomGridLevel, self).reset(seed=seed)
+        return obs, self._info(NO_GOAL)
+
+    def step(self, action: int):
+        fwd = self.grid.get(*self.front_pos)
+        picked = fwd if action == self.actions.pickup and fwd is not None and fwd.can_pickup() \
+            else None
+        if picked is not None:
+            x, y = self.front_pos
+            self._static[x, y] = (OBJECT_TO_IDX["empty"], 0, 0)
+        obs, _, _, _, _ = super(RoomGridLevel, self).step(action)
+        self.carrying = None  # an object picked up is gone: the next stage picks again
+        self.stage_steps += 1
+        goal = NO_GOAL if picked is None else goal_of_object(picked)
+        reward, terminated = self.rewards.step, False
+        if goal != NO_GOAL:
+            left = GOAL_OF_CELL[self._static[..., 0], self._static[..., 1]]
+            self._present[goal] = bool((left == goal).any())  # another of its kind may stay
+            if self._masks[self.stage] >> goal & 1:
+                self.stage, self.stage_steps = self.stage + 1, 0
+                if self.stage == len(self.stages):
+                    reward, terminated = self.rewards.success, True
+                else:
+                    self.task = self.stages[self.stage]
+            else:
+                reward, terminated = self.rewards.failure, True
+        truncated = not terminated and self.stage_steps >= self.stage_limit
+        return obs, reward, terminated, truncated, self._info(goal)
+
+    def _info(self, goal: int) -> dict[str, Any]:
+        done = self.stage == len(self.stages) if self.stages else False
+        return {"mission": self.mission, "task": self._task_text, "goal": goal,
+                "stage": self.stage, "success": done,
+                "goals_present": self._present.copy()}

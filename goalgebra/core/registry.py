@@ -1,4 +1,4 @@
-"""The registered gymnasium ids of the PickUpObj room.
+"""The registered gymnasium ids of the PickUpObj room and its sequential form.
 
 ``import goalgebra`` registers them without importing gymnasium itself (~0.25 s, numpy
 included, that ``goalgebra parse`` does not need): if gymnasium is already imported they are
@@ -10,11 +10,15 @@ import importlib.util
 import sys
 
 ENTRY_POINT = "goalgebra.core.env:PickUpObjEnv"
+SEQUENCE_ENTRY_POINT = "goalgebra.core.env:PickUpSeqEnv"
 REGISTERED: dict[str, dict] = {
     "goalgebra/PickUpObj-v0": {"num_distractors": 1},
     "goalgebra/PickUpObj-4Dist-v0": {"num_distractors": 4},
     "goalgebra/PickUpObjRGB-v0": {"num_distractors": 1, "obs_type": "rgb"},
     "goalgebra/PickUpObjRGB-4Dist-v0": {"num_distractors": 4, "obs_type": "rgb"},
+    "goalgebra/PickUpSeq-v0": {"num_distractors": 1},
+    "goalgebra/PickUpSeq-4Dist-v0": {"num_distractors": 4},
+    "goalgebra/PickUpSeqRGB-v0": {"num_distractors": 1, "obs_type": "rgb"},
 }
 
 
@@ -23,7 +27,8 @@ def register_envs() -> None:
 
     for env_id, kwargs in REGISTERED.items():
         if env_id not in gym.registry:
-            gym.register(env_id, entry_point=ENTRY_POINT, kwargs=kwargs)
+            entry = SEQUENCE_ENTRY_POINT if "PickUpSeq" in env_id else ENTRY_POINT
+            gym.register(env_id, entry_point=entry, kwargs=kwargs)
 
 
 class _AfterGymnasium(importlib.abc.MetaPathFinder):
