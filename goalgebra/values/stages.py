@@ -159,10 +159,12 @@ class SequenceEpisode:
 
 
 def run_sequences(policy: SequencePolicy, episodes: int, seed: int = 0, num_envs: int = ROOMS,
-                  **env_kwargs) -> list[SequenceEpisode]:
+                  task=None, **env_kwargs) -> list[SequenceEpisode]:
     """``episodes`` episodes of the policy's sequence in ``PickUpSeqEnv`` rooms stepped together
-    (episode i seeded ``episode_seed(seed, i)``), each beside the exact planner's steps."""
-    task = canonical_sequence(policy.stages)
+    (episode i seeded ``episode_seed(seed, i)``), each beside the exact planner's steps. With
+    ``task`` the rooms' sequence is that one (a mission's truth, the policy acting on a reading
+    of it)."""
+    task = canonical_sequence(policy.stages if task is None else task)
     envs = [PickUpSeqEnv(task, **env_kwargs) for _ in range(min(num_envs, episodes))]
     results: list[SequenceEpisode | None] = [None] * episodes
     running: dict[int, tuple[int, np.ndarray, dict, float, int]] = {}
@@ -174,7 +176,7 @@ def run_sequences(policy: SequencePolicy, episodes: int, seed: int = 0, num_envs
             running.pop(slot, None)
             return
         obs, info = envs[slot].reset(seed=episode_seed(seed, next_episode))
-        plan = fewest_steps(obs, policy.stages) if obs.ndim == 3 and obs.shape[-1] == 3 and \
+        plan = fewest_steps(obs, task) if obs.ndim == 3 and obs.shape[-1] == 3 and \
             obs.shape[0] == envs[slot].width else float("nan")
         running[slot] = (next_episode, obs, info, plan, 0)
         next_episode += 1
