@@ -135,11 +135,12 @@ def main() -> None:
     ap.add_argument("--learned", nargs="*", default=[], metavar="NAME=RUN",
                     help="train-values runs, e.g. d1=runs/values-d1 (its distractors: dN)")
     ap.add_argument("--translators", nargs="*", default=[], metavar="DIR")
+    ap.add_argument("--no-exact", action="store_true", help="leave out the exact values' rows")
     ap.add_argument("--out", default=os.path.join("benchmarks", "results", "sequences"))
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     acting = []
-    for d in (1, 4):
+    for d in () if args.no_exact else (1, 4):
         acting += acting_rows("exact", ExactValues(), d, args.episodes, print)
     for spec in args.learned:
         from goalgebra.values.dqn_run import load_run

@@ -19,7 +19,12 @@ register_when_imported()  # the gymnasium ids, registered when gymnasium is impo
 _PUBLIC = {
     "parse": "goalgebra.core.algebra", "describe": "goalgebra.core.algebra",
     "goal_indices": "goalgebra.core.algebra", "equivalent": "goalgebra.core.algebra",
+    "parse_sequence": "goalgebra.core.algebra",
+    "describe_sequence": "goalgebra.core.sequences",
+    "parse_sequence_mission": "goalgebra.core.sequences",
     "PickUpObjEnv": "goalgebra.core.env", "Rewards": "goalgebra.core.env",
+    "PickUpSeqEnv": "goalgebra.core.env",
+    "SequencePolicy": "goalgebra.values.stages", "fewest_steps": "goalgebra.values.stages",
     "ComposedPolicy": "goalgebra.values.compose", "compose": "goalgebra.values.compose",
     "ExactValues": "goalgebra.values.exact",
     "build_translator": "goalgebra.translators.models",

@@ -192,6 +192,19 @@ def test_a_plain_finetune_makes_a_translator_of_the_whole_language(tmp_path):
     assert "expression: pickup_key and not pickup_blue" in result.stdout
     one_line_error(cli("follow", "pick up a red or blue key", "--model", out),
                    "confidently")  # "or" was never trained on: 68% of readings agree
+    # a mission in time: cut into stages, each read by the translator, acted on in turn
+    mission = "pick up a box that is not red after you pick up the green key"
+    result = cli("translate", "--model", out, mission)
+    assert result.returncode == 0, result.stderr
+    from goalgebra.core.sequences import sequence_masks
+
+    assert sequence_masks(result.stdout.split("\t")[0]) == sequence_masks(
+        "pickup_green and pickup_key then pickup_box and not pickup_red")
+    result = cli("follow", mission, "--model", out)
+    assert result.returncode == 0, result.stderr
+    assert "stages:     2 of 2 done" in result.stdout
+    one_line_error(cli("follow", "pick up the green key, then a red or blue key", "--model",
+                       out), "confidently")
 
 
 @pytest.mark.parametrize("args, message", [

@@ -100,3 +100,14 @@ def test_a_reset_without_a_seed_goes_on_with_the_rooms_random_numbers():
         obs, _ = env.reset(seed=seed)
         batch.reset_room(0, seed)
         assert np.array_equal(batch.obs[0], obs)
+
+
+def test_extra_distractors_vary_the_rooms_size_slot_by_slot_as_the_env_draws_it():
+    batch = RoomBatch(8, num_distractors=1, extra_distractors=3)
+    for slot in range(8):
+        batch.reset_room(slot, 100 + slot)
+        obs, info = PickUpObjEnv(num_distractors=1 + slot % 4).reset(seed=100 + slot)
+        assert np.array_equal(batch.obs[slot], obs)
+        assert batch.present[slot].tolist() == info["goals_present"].tolist()
+    with pytest.raises(ValueError, match="do not fit"):
+        RoomBatch(4, num_distractors=4, extra_distractors=3, room_size=5)

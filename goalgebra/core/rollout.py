@@ -235,17 +235,23 @@ class RoomBatch:
     """A fixed number of PickUpObj rooms as arrays, stepped together: ``room`` (each room's
     encoding without the agent), ``agent``/``direction``/``steps``, ``accepted`` and ``present``
     (the goals each room's task accepts and that lie in it), ``obs`` (each room's current
-    observation). Evaluation (``run``), the DQN's experience, env feedback and the baseline
+    observation); with ``extra_distractors`` k, room i holds ``num_distractors + i % (k + 1)``
+    distractors. Evaluation (``run``), the DQN's experience, env feedback and the baseline
     all step rooms through ``reset_room`` and ``step``. Settings and their checks are
     ``PickUpObjEnv``'s."""
 
     def __init__(self, num_envs: int = ROOMS, num_distractors: int = DISTRACTORS,
                  room_size: int = ROOM_SIZE, max_steps: int = MAX_STEPS,
-                 obs_type: str = "symbolic", rewards: Rewards = PAPER_REWARDS):
+                 obs_type: str = "symbolic", rewards: Rewards = PAPER_REWARDS,
+                 extra_distractors: int = 0):
         if num_envs < 1:
             raise ValueError(f"a batch needs at least one room, not {num_envs}")
-        check_room(num_distractors, room_size, obs_type)
+        if extra_distractors < 0:
+            raise ValueError(f"extra_distractors must be at least 0, not {extra_distractors}")
+        check_room(num_distractors + extra_distractors, room_size, obs_type)
         self.num_distractors, self.size, self.max_steps = num_distractors, room_size, max_steps
+        # room i holds num_distractors + i % (extra + 1): values that meet rooms of several sizes
+        self.distractors = num_distractors + np.arange(num_envs) % (extra_distractors + 1)
         self.obs_type, self.rewards = obs_type, rewards
         n = num_envs
         self.room = np.repeat(empty_room(room_size, room_size)[None], n, axis=0)
@@ -270,7 +276,7 @@ class RoomBatch:
         if task is not None:
             _task(task)  # refuses an unsatisfiable task before anything changes
             self.tasks[slot] = task
-        task, d, size = self.tasks[slot], self.num_distractors, self.size
+        task, d, size = self.tasks[slot], int(self.distractors[slot]), self.size
         if seed is not None:
             room = seeded_room(seed, task, d, size)
             self.draws[slot] = (seed, task)  # its random numbers, rebuilt if a reset goes on

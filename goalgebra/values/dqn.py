@@ -48,6 +48,10 @@ class DQNConfig:
     preset: str = setting("default", "settings preset", choices=("default", "paper"))
     num_distractors: int = setting(DISTRACTORS, "distractors in each room", minimum=0,
                                    flag="distractors")
+    extra_distractors: int = setting(0, "training rooms hold up to this many distractors more "
+                                        "than --distractors, room by room, so that the values "
+                                        "meet rooms of several sizes (the stop rule checks the "
+                                        "largest)", minimum=0)
     room_size: int = setting(ROOM_SIZE, "room width and height, walls included", minimum=4)
     seed: int = setting(0, "random seed", minimum=0)
     max_steps: int = setting(300_000, "env steps, all value functions together", minimum=1)
@@ -266,7 +270,8 @@ class Experience:
     kept, so that a checkpoint can rebuild the rooms exactly (``dqn_run``)."""
 
     def __init__(self, config: DQNConfig, rng: np.random.Generator, goal_buffer: np.ndarray):
-        self.rooms = RoomBatch(config.num_envs, **config.room(), rewards=config.rewards)
+        self.rooms = RoomBatch(config.num_envs, **config.room(), rewards=config.rewards,
+                               extra_distractors=config.extra_distractors)
         n = config.num_envs
         self.rng, self.goal_buffer, self.from_buffer = rng, goal_buffer, config.goal_buffer
         self.seed_base, self.started = int(rng.integers(2**31)), 0

@@ -248,7 +248,9 @@ def stop_rule_scores(learner: Learner, config: DQNConfig) -> tuple[float | None,
     be a fair test and is not required."""
     values = LearnedValues([learner], config.device)
     rooms = min(EVAL_ROOMS, config.eval_episodes)  # a task's episodes together
-    batch = RoomBatch(rooms, **config.room())
+    batch = RoomBatch(rooms, **{**config.room(),  # the largest rooms trained in
+                                "num_distractors": config.num_distractors
+                                + config.extra_distractors})
     seed = check_seed(learner.env_steps)
     scores: dict[str, float] = {}
     for name in learner.names:
