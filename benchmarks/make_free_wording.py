@@ -1,4 +1,4 @@
-"""Write the public evaluation set of free wordings (issue 36), ``benchmarks/data/free_wording.csv``.
+"""Write the public evaluation set of free wordings (issue 36): benchmarks/data/free_wording.csv.
 
 Missions as people write them, from templates written without looking at ``algebra.describe``
 or any translator's grammar: exclusion words (except, but, other than, apart from, non-, not

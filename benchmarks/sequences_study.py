@@ -4,7 +4,7 @@ exact planner) and reading (translators: the stages read right, refused, read wr
 end-to-end success of acting on what was read, in rooms of the mission's truth).
 
     .venv/bin/python benchmarks/sequences_study.py [--episodes 50] \\
-        [--learned d1=runs/values-d1 d4=runs/values-d4] [--translators runs/ext/trial-*] \\
+        [--learned runs/values-d1:1 runs/values-d4:4] [--translators runs/ext5/trial-*] \\
         [--out benchmarks/results/sequences]
 
 Writes acting.csv, reading.csv and SEQUENCES.md (the tables) under --out.
@@ -132,8 +132,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=50, help="episodes a sequence (acting)")
     ap.add_argument("--read-episodes", type=int, default=10,
                     help="episodes a mission (end-to-end, exact values)")
-    ap.add_argument("--learned", nargs="*", default=[], metavar="NAME=RUN",
-                    help="train-values runs, e.g. d1=runs/values-d1 (its distractors: dN)")
+    ap.add_argument("--learned", nargs="*", default=[], metavar="RUN:D",
+                    help="a train-values run and the distractors of the rooms to act in")
     ap.add_argument("--translators", nargs="*", default=[], metavar="DIR")
     ap.add_argument("--no-exact", action="store_true", help="leave out the exact values' rows")
     ap.add_argument("--out", default=os.path.join("benchmarks", "results", "sequences"))
@@ -146,11 +146,11 @@ def main() -> None:
         from goalgebra.values.dqn_run import load_run
         from goalgebra.values.qnets import LearnedValues
 
-        name, run_dir = spec.split("=", 1)
+        run_dir, distractors = spec.rsplit(":", 1)
         run = load_run(run_dir)
         values = LearnedValues(run.learners, run.config.device)
-        acting += acting_rows(f"learned ({run_dir})", values, run.config.num_distractors,
-                              args.episodes, print)
+        acting += acting_rows(f"learned ({os.path.basename(run_dir)})", values,
+                              int(distractors), args.episodes, print)
     reading = [reading_row(folder, args.read_episodes, print) for folder in args.translators]
     write_csv(os.path.join(args.out, "acting.csv"), acting)
     write_csv(os.path.join(args.out, "reading.csv"), reading)

@@ -133,7 +133,19 @@ def _values(args):
     if getattr(args, "room_size", room["room_size"]) != room["room_size"]:
         raise UsageError(f"--room-size {args.room_size}: the values of {args.run} were learned "
                          f"in rooms of size {room['room_size']}")
-    return LearnedValues(run.learners, run.config.device), {"obs_type": room["obs_type"]}
+    values = LearnedValues(run.learners, run.config.device)
+    values.most_objects = 1 + run.config.num_distractors + run.config.extra_distractors
+    return values, {"obs_type": room["obs_type"]}
+
+
+def _warn_if_crowded(values, objects: int) -> None:
+    """Learned values meet rooms of more objects than they were learned in poorly (benchmarks/
+    RESULTS.md): say so on stderr, and go on."""
+    most = getattr(values, "most_objects", None)
+    if most is not None and objects > most:
+        print(f"goalgebra: note: these rooms hold up to {objects} objects; the values were "
+              f"learned in rooms of at most {most} (train-values --extra-distractors)",
+              file=sys.stderr)
 
 
 def _translator_options(p: argparse.ArgumentParser, preset) -> None:
@@ -256,6 +268,7 @@ def cmd_evaluate(args) -> None:
     values, room = _values(args)
     if args.tasks == "sequences" or " then " in f" {args.tasks.lower()} ":
         return _evaluate_sequences(args, values, room)
+    _warn_if_crowded(values, args.distractors + 1)
     report = evaluate(lambda task: ComposedPolicy(values, task), _tasks(args.tasks),
                       args.episodes, seed=args.seed, num_envs=args.envs,
                       num_distractors=args.distractors, room_size=args.room_size, **room)
@@ -277,6 +290,7 @@ def _evaluate_sequences(args, values, room) -> None:
         sequences = [canonical_sequence(args.tasks)]
     if room.get("obs_type", "symbolic") != "symbolic" and not args.greedy_stages:
         raise UsageError("the lookahead needs symbolic observations: pass --greedy-stages")
+    _warn_if_crowded(values, args.distractors + max(len(parse_sequence(t)) for t in sequences))
     report = evaluate_sequences(
         lambda stages: SequencePolicy(values, stages, lookahead=not args.greedy_stages),
         sequences, args.episodes, seed=args.seed, num_envs=args.envs,
@@ -323,6 +337,7 @@ def cmd_follow(args) -> None:
         from goalgebra.core.sequences import canonical_sequence
         from goalgebra.values.stages import SequencePolicy, act_out_sequence
 
+        _warn_if_crowded(values, args.distractors + len(stages))
         env = PickUpSeqEnv(stages, num_distractors=args.distractors,
                            room_size=args.room_size, **room)
         policy = SequencePolicy(values, stages, lookahead=room.get("obs_type") != "rgb")
@@ -332,6 +347,7 @@ def cmd_follow(args) -> None:
         from goalgebra.core.env import PickUpObjEnv
         from goalgebra.values.compose import ComposedPolicy, act_out
 
+        _warn_if_crowded(values, args.distractors + 1)
         env = PickUpObjEnv(task=stages[0], num_distractors=args.distractors,
                            room_size=args.room_size, **room)
         episode = act_out(ComposedPolicy(values, stages[0]), env, args.seed,

@@ -401,3 +401,16 @@ def test_follow_evaluate_and_parse_missions_in_time(tmp_path):
     one_line_error(cli("evaluate", "--tasks", "pickup_red then pickup_red and pickup_blue"),
                    "accepts no object")
     one_line_error(cli("parse", "pickup_red then"), "ends too early")
+
+
+def test_learned_values_in_rooms_more_crowded_than_their_own_get_a_note(small_run):
+    run, *_ = small_run  # 5 x 5 rooms, one distractor: two objects
+    result = cli("evaluate", "--policy", "learned", "--run", run, "--room-size", "5", "--tasks",
+                 "pickup_red then pickup_ball", "--episodes", "2", "--json")
+    assert result.returncode == 0, result.stderr
+    assert "rooms hold up to 3 objects; the values were learned in rooms of at most 2" in \
+        result.stderr
+    assert json.loads(result.stdout)["mean_success"] >= 0
+    result = cli("evaluate", "--policy", "learned", "--run", run, "--room-size", "5",
+                 "--tasks", "pickup_red", "--episodes", "2", "--json")
+    assert result.returncode == 0 and "note" not in result.stderr
