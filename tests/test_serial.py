@@ -115,3 +115,30 @@ def test_a_killed_serial_run_keeps_its_finished_trials_and_reruns_the_interrupte
     assert "trial 0 task" not in result.stdout and "trial 1 task  1" in result.stdout
     lines = (tmp_path / "run" / "trials.jsonl").read_text().splitlines()
     assert lines[0] == first.strip() and len(lines) == 2
+
+
+def test_a_folder_refuses_trials_from_other_pretrained_weights(tmp_path):
+    """A `pretrain` folder made again holds other weights (its corpus follows the installed
+    packages' docstrings): trials started from each must not be averaged as one arm."""
+    import os
+    from pathlib import Path
+
+    from goalgebra import storage
+    from goalgebra.experiments.serial import check_config
+    from goalgebra.translators.seq2seq import Seq2SeqConfig
+
+    weights = str(tmp_path / "pretrained")
+
+    def make_weights(data: bytes) -> None:
+        with storage.new_version(weights, {"kind": "pretrained"}) as tmp:
+            (Path(tmp) / "model.safetensors").write_bytes(data)
+    make_weights(b"first")
+    config = dataclasses.replace(PRESETS["paper"], translator=Seq2SeqConfig(pretraining=weights))
+    out = str(tmp_path / "arm")
+    os.makedirs(out)
+    check_config(config, out)
+    storage.append_jsonl(os.path.join(out, "trials.jsonl"), {"trial": 0, "steps": [1]})
+    check_config(config, out)  # the same weights: resumes
+    make_weights(b"second")
+    with pytest.raises(ValueError, match="fine-tuned from other pretrained weights"):
+        check_config(config, out)

@@ -356,7 +356,6 @@ def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack
         folder = os.path.join(out, "serial", s.name)
         locks.enter_context(storage.locked(folder))
         check_config(s.config, folder)
-        storage.write_json(os.path.join(folder, "config.json"), dataclasses.asdict(s.config))
         storage.write_json(os.path.join(folder, SETTING_FILE), {"design": s.design})
         done = {r["trial"] for r in load_trials(folder)}
         save_first = s.name.startswith(("best-pretrained-logic", "extended"))  # for follow

@@ -161,11 +161,34 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
 # --- a run folder ----------------------------------------------------------------------------
 
 
+PRETRAINED_KEY = "pretrained_sha256"  # in a folder's config.json: the weights trials start from
+
+
+def pretrained_identity(config: SerialConfig) -> str | None:
+    """The SHA-256 of the pretrained weights a configuration fine-tunes from (None: none).
+    A `pretrain` folder made again is not the same weights: its corpus is the docstrings of
+    the packages installed, which change with their versions."""
+    folder = getattr(config.translator, "pretraining", "") or ""
+    if not folder:
+        return None
+    return storage.read_version(folder, "pretrained model")[1]["files"]["model.safetensors"]
+
+
 def check_config(config: SerialConfig, out: str) -> None:
-    """Refuse a folder that holds trials of another configuration (``records.check_setting``)."""
+    """Refuse a folder that holds trials of another configuration (``records.check_setting``)
+    or fine-tuned from other pretrained weights; then write the folder's config.json."""
     path = os.path.join(out, "config.json")
+    identity = pretrained_identity(config)
     if os.path.exists(path):
-        check_setting(out, storage.read_json(path), dataclasses.asdict(config))
+        saved = storage.read_json(path)
+        check_setting(out, {k: v for k, v in saved.items() if k != PRETRAINED_KEY},
+                      dataclasses.asdict(config))
+        theirs = saved.get(PRETRAINED_KEY, identity)  # a folder from before the key: unknown
+        if load_trials(out) and theirs != identity:
+            raise ValueError(f"{out} holds trials fine-tuned from other pretrained weights "
+                             f"(sha256 {str(theirs)[:12]}, now {str(identity)[:12]}); choose "
+                             "another --out")
+    storage.write_json(path, {**dataclasses.asdict(config), PRETRAINED_KEY: identity})
 
 
 def trial_job(config: SerialConfig, index: int, values: str, save: str | None,
@@ -190,7 +213,6 @@ def run_serial(config: SerialConfig, out: str, values: ValueFunctions | str,
     translator in ``out/trial-K``. ``address``: the Ray cluster of ``executor="ray"``."""
     with storage.locked(out):
         check_config(config, out)
-        storage.write_json(os.path.join(out, "config.json"), dataclasses.asdict(config))
         done = {r["trial"] for r in load_trials(out)}
         todo = [i for i in range(config.trials) if i not in done]
         saves = {i: os.path.join(out, f"trial-{i}") if save_models else None for i in todo}
