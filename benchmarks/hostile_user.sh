@@ -152,6 +152,15 @@ try "  follow --grammar-parser \"pick up the\"" "$g" follow --grammar-parser "pi
 try "  follow --gif /proc/x.gif" "$g" follow --grammar-parser "pick up the red ball" --gif /proc/x.gif
 try "  evaluate --policy learned --room-size 9 on a 7-room run" "$g" evaluate --policy learned \
   --run R --room-size 9 --episodes 2
+
+echo "== 11. missions in time"
+try "  parse \"pickup_red then then pickup_key\"" "$g" parse "pickup_red then then pickup_key"
+try "  follow \"pick up a box, then\"" "$g" follow --grammar-parser "pick up a box, then"
+try "  follow, 4 stages" "$g" follow --grammar-parser \
+  "pick up a box, then a key, then a ball, then a box"
+try "  follow, 3 stages in a 5-room with 4 distractors" "$g" follow --grammar-parser \
+  "pick up a box, then a key, then a ball" --room-size 5 --distractors 4
+try "  evaluate, an unsatisfiable stage" "$g" evaluate --tasks "pickup_red then pickup_red and pickup_blue"
 $py - <<'EOF'
 import argparse
 from goalgebra.cli import build_parser
