@@ -24,6 +24,13 @@ from goalgebra.core.algebra import (
     goal_mask,
     satisfiable,
 )
+from goalgebra.core.sequences import (
+    MAX_STAGES,
+    SEQUENCE_WORDINGS,
+    as_stages,
+    canonical_sequence,
+    describe_sequence,
+)
 
 
 @dataclass(frozen=True)
@@ -345,8 +352,6 @@ class PickUpSeqEnv(PickUpObjEnv):
                  obs_type: str = "symbolic", rewards: Rewards = PAPER_REWARDS,
                  render_mode: str | None = None, num_stages: int = 2,
                  wording: str = "then"):
-        from goalgebra.core.sequences import MAX_STAGES, SEQUENCE_WORDINGS, as_stages
-
         if not 1 <= num_stages <= MAX_STAGES:
             raise ValueError(f"num_stages must be 1 to {MAX_STAGES}, not {num_stages}")
         if wording not in SEQUENCE_WORDINGS:
@@ -365,8 +370,6 @@ class PickUpSeqEnv(PickUpObjEnv):
         self.stage_limit, self.max_steps = max_steps, 10**9  # truncation is per stage
 
     def gen_mission(self) -> None:
-        from goalgebra.core.sequences import as_stages, canonical_sequence, describe_sequence
-
         stages = self._fixed_stages
         if stages is None:  # distinct conjunctions
             picks: list[int] = []
@@ -388,8 +391,6 @@ class PickUpSeqEnv(PickUpObjEnv):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if options and "task" in options:
-            from goalgebra.core.sequences import as_stages
-
             self._fixed_stages = as_stages(options["task"])
         obs, _ = super(RoomGridLevel, self).reset(seed=seed)
         return obs, self._info(NO_GOAL)
