@@ -48,11 +48,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("translators", nargs="+", metavar="DIR")
     ap.add_argument("--out", default=os.path.join("benchmarks", "results", "free_wording"))
+    ap.add_argument("--limit", type=int, help="only the first LIMIT missions (a smoke test)")
     args = ap.parse_args()
     from goalgebra.translators.models import load_translator
 
     rows, by_form = [], []
-    missions = load_set()
+    missions = load_set()[:args.limit]
     for folder in args.translators:
         translator, meta = load_translator(folder, for_reading=True)
         counts, forms = collections.Counter(), collections.defaultdict(collections.Counter)

@@ -13,6 +13,7 @@ back by any parser. Fixed: one generator seeded 36. Never used for training.
 
 from __future__ import annotations
 
+import argparse
 import csv
 import io
 import os
@@ -112,16 +113,19 @@ def missions() -> list[tuple[str, str, str]]:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=OUT, help=f"the CSV file (default: {OUT})")
+    out = ap.parse_args().out
+    rows = missions()
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["form", "mission", "truth"])
-    writer.writerows(missions())
-    tmp = OUT + ".tmp"
+    writer.writerows(rows)
+    tmp = out + ".tmp"
     with open(tmp, "w", encoding="utf-8") as f:
         f.write(buffer.getvalue())
-    os.replace(tmp, OUT)
-    rows = missions()
-    print(f"{len(rows)} missions, {len({t for *_, t in rows})} goal sets -> {OUT}")
+    os.replace(tmp, out)
+    print(f"{len(rows)} missions, {len({t for *_, t in rows})} goal sets -> {out}")
 
 
 if __name__ == "__main__":

@@ -38,8 +38,14 @@ from goalgebra.values.stages import (  # noqa: E402
 )
 
 
-def acting_rows(name: str, values, distractors: int, episodes: int, log) -> list[dict]:
-    truths = list(dict.fromkeys(t for *_, t in sequence_evaluation()))
+def missions(limit: int | None) -> list[tuple[str, str, str]]:
+    """The public set, or its first ``limit`` missions (a smoke test)."""
+    return sequence_evaluation()[:limit]
+
+
+def acting_rows(name: str, values, distractors: int, episodes: int, log,
+                limit: int | None = None) -> list[dict]:
+    truths = list(dict.fromkeys(t for *_, t in missions(limit)))
     rows = []
     for lookahead in (True, False):
         start = time.perf_counter()
@@ -78,14 +84,14 @@ def read(translator, mission: str):
         return str(error)
 
 
-def reading_row(folder: str, episodes: int, log) -> dict:
+def reading_row(folder: str, episodes: int, log, limit: int | None = None) -> dict:
     from goalgebra.translators.models import load_translator
 
     translator = load_translator(folder, for_reading=True)[0]
     values = ExactValues()
     right = refused = wrong = 0
     success = []
-    for _, mission, truth in sequence_evaluation():
+    for _, mission, truth in missions(limit):
         reading = read(translator, mission)
         if isinstance(reading, str):
             refused += 1
@@ -136,12 +142,13 @@ def main() -> None:
                     help="a train-values run and the distractors of the rooms to act in")
     ap.add_argument("--translators", nargs="*", default=[], metavar="DIR")
     ap.add_argument("--no-exact", action="store_true", help="leave out the exact values' rows")
+    ap.add_argument("--limit", type=int, help="only the first LIMIT missions (a smoke test)")
     ap.add_argument("--out", default=os.path.join("benchmarks", "results", "sequences"))
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     acting = []
     for d in () if args.no_exact else (1, 4):
-        acting += acting_rows("exact", ExactValues(), d, args.episodes, print)
+        acting += acting_rows("exact", ExactValues(), d, args.episodes, print, args.limit)
     for spec in args.learned:
         from goalgebra.values.dqn_run import load_run
         from goalgebra.values.qnets import LearnedValues
@@ -150,12 +157,14 @@ def main() -> None:
         run = load_run(run_dir)
         values = LearnedValues(run.learners, run.config.device)
         acting += acting_rows(f"learned ({os.path.basename(run_dir)})", values,
-                              int(distractors), args.episodes, print)
-    reading = [reading_row(folder, args.read_episodes, print) for folder in args.translators]
+                              int(distractors), args.episodes, print, args.limit)
+    reading = [reading_row(folder, args.read_episodes, print, args.limit)
+               for folder in args.translators]
     write_csv(os.path.join(args.out, "acting.csv"), acting)
     write_csv(os.path.join(args.out, "reading.csv"), reading)
     storage.write_atomic(os.path.join(args.out, "SEQUENCES.md"),
-                         "# Missions in time: the public set of 80 missions\n\n## Acting\n\n"
+                         "# Missions in time: the public set (sequences.sequence_evaluation)"
+                         "\n\n## Acting\n\n"
                          + markdown(acting) + "\n## Reading\n\n" + markdown(reading))
     print(f"tables in {args.out}")
 

@@ -62,6 +62,17 @@ def test_the_study_scripts_run(tiny_values, tmp_path):
     assert (tmp_path / "e2e.json").exists()
     script("sweep_baseline.py", "--tasks", "1", "--eps-steps", "100", "--lr", "1e-3",
            "--max-steps", "50", "--workers", "1", "--out", str(tmp_path / "sweep"))
+    script("sequences_study.py", "--episodes", "1", "--read-episodes", "1", "--limit", "3",
+           "--learned", f"{tiny_values}:1", "--translators", model, "--out", str(tmp_path / "seq"))
+    assert "| learned (d1-s0) | lookahead | 1 |" in (tmp_path / "seq" / "SEQUENCES.md").read_text()
+    script("free_wording_study.py", model, "--limit", "20", "--out", str(tmp_path / "free"))
+    assert (tmp_path / "free" / "by_form.csv").exists()
+
+
+def test_the_free_wording_set_is_what_its_script_writes(tmp_path):
+    script("make_free_wording.py", "--out", str(tmp_path / "f.csv"))
+    assert (tmp_path / "f.csv").read_text() == (ROOT / "benchmarks" / "data" /
+                                                 "free_wording.csv").read_text()
 
 
 @pytest.mark.slow

@@ -2,8 +2,6 @@
 the script that wrote it."""
 
 import csv
-import subprocess
-import sys
 from pathlib import Path
 
 from goalgebra.core.algebra import AlgebraError, goal_indices, goal_name, parse_mission
@@ -17,7 +15,7 @@ def rows() -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def test_the_set_is_large_and_varied_and_is_what_its_script_writes(tmp_path):
+def test_the_set_is_large_and_varied():
     missions = rows()
     assert len(missions) >= 300 and len({r["truth"] for r in missions}) >= 60
     assert len({r["mission"] for r in missions}) == len(missions)
@@ -26,11 +24,7 @@ def test_the_set_is_large_and_varied_and_is_what_its_script_writes(tmp_path):
                    "which is", "isn't", "either", "neither", "thing", "object", "item",
                    "something", "anything", "please", "!", "?"):
         assert marker in words, marker
-    script = (ROOT / "benchmarks" / "make_free_wording.py").read_text()
-    code = script.replace('OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '
-                          '"data", "free_wording.csv")', f"OUT = {str(tmp_path / 'f.csv')!r}")
-    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
-    assert (tmp_path / "f.csv").read_text() == SET.read_text()
+    # (that the file is what benchmarks/make_free_wording.py writes: test_benchmarks)
 
 
 BY_HAND = {  # missions of the set, their goal sets worked out by reading them
