@@ -316,7 +316,7 @@ def _print_table(title: str, report: dict, planner: bool = False) -> None:
         table.add_column(column, justify=justify)
     for task, r in report["tasks"].items():
         table.add_row(task, f"{r['success']:.3f}", f"{r['mean_steps']:.2f}",
-                      *[f"{r['planner_steps']:.2f}"] * planner)
+                      *([f"{r['planner_steps']:.2f}"] if planner else []))
     table.add_row("[bold]mean[/bold]", f"[bold]{report['mean_success']:.3f}[/bold]", "")
     Console().print(table)
 
