@@ -18,7 +18,6 @@ from goalgebra.core.algebra import (
     TASK_SETS,
     AlgebraError,
     canonical,
-    describe,
     goal_indices,
     goal_name,
     normal_form,
@@ -222,37 +221,23 @@ def _quiet(args):
 
 
 def cmd_parse(args) -> None:
-    stages = parse_sequence(args.expression)
-    if len(stages) > 1:
-        return _parse_sequence(args, stages)
-    expr = stages[0]
-    goals = goal_indices(expr)
-    report = {"canonical": canonical(expr), "normal_form": str(normal_form(expr)),
-              "goals": [goal_name(g) for g in goals], "mission": describe(expr)}
-    if args.json:
-        print(json.dumps(report))
-        return
-    print(f"canonical:   {report['canonical']}")
-    print(f"normal form: {report['normal_form']}")
-    print(f"mission:     {report['mission']}")
-    print(f"goals ({len(goals)}): {', '.join(report['goals'])}")
-
-
-def _parse_sequence(args, stages) -> None:
     from goalgebra.core.sequences import canonical_sequence, describe_sequence
 
+    stages = parse_sequence(args.expression)  # one, unless joined by 'then'
+    goals = [[goal_name(g) for g in goal_indices(s)] for s in stages]
     report = {"canonical": canonical_sequence(stages),
               "normal_form": " then ".join(str(normal_form(s)) for s in stages),
-              "mission": describe_sequence(stages),
-              "stages": [[goal_name(g) for g in goal_indices(s)] for s in stages]}
+              "mission": describe_sequence(stages)}
+    report.update({"goals": goals[0]} if len(stages) == 1 else {"stages": goals})
     if args.json:
         print(json.dumps(report))
         return
     print(f"canonical:   {report['canonical']}")
     print(f"normal form: {report['normal_form']}")
     print(f"mission:     {report['mission']}")
-    for k, goals in enumerate(report["stages"], 1):
-        print(f"stage {k} goals ({len(goals)}): {', '.join(goals)}")
+    for k, names in enumerate(goals, 1):
+        print(f"{f'stage {k} goals' if len(goals) > 1 else 'goals'} ({len(names)}): "
+              f"{', '.join(names)}")
 
 
 def _tasks(spec: str) -> tuple[str, ...]:

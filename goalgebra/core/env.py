@@ -263,17 +263,25 @@ class PickUpObjEnv(RoomGridLevel):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if options and "task" in options:
-            self._fixed_task = satisfiable(options["task"])
+            self._fix_task(options["task"])
         obs, _ = super(RoomGridLevel, self).reset(seed=seed)
         return obs, self._info(NO_GOAL)
 
-    def step(self, action: int):
+    def _fix_task(self, task) -> None:
+        self._fixed_task = satisfiable(task)
+
+    def _picked_by(self, action: int):
+        """The object ``action`` picks up (None: none), its cell emptied in the static room
+        (the room is static but for the cell picked from)."""
         fwd = self.grid.get(*self.front_pos)
-        picked = fwd if action == self.actions.pickup and fwd is not None and fwd.can_pickup() \
-            else None
-        if picked is not None:  # the room is static but for the cell picked from
-            x, y = self.front_pos
-            self._static[x, y] = (OBJECT_TO_IDX["empty"], 0, 0)
+        if action != self.actions.pickup or fwd is None or not fwd.can_pickup():
+            return None
+        x, y = self.front_pos
+        self._static[x, y] = (OBJECT_TO_IDX["empty"], 0, 0)
+        return fwd
+
+    def step(self, action: int):
+        picked = self._picked_by(action)
         obs, _, _, truncated, _ = super(RoomGridLevel, self).step(action)
         goal = NO_GOAL if picked is None else goal_of_object(picked)
         if goal == NO_GOAL:
@@ -389,19 +397,11 @@ class PickUpSeqEnv(PickUpObjEnv):
         self._task_text = canonical_sequence(stages)
         self.task = stages[0]
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if options and "task" in options:
-            self._fixed_stages = as_stages(options["task"])
-        obs, _ = super(RoomGridLevel, self).reset(seed=seed)
-        return obs, self._info(NO_GOAL)
+    def _fix_task(self, task) -> None:
+        self._fixed_stages = as_stages(task)
 
     def step(self, action: int):
-        fwd = self.grid.get(*self.front_pos)
-        picked = fwd if action == self.actions.pickup and fwd is not None and fwd.can_pickup() \
-            else None
-        if picked is not None:
-            x, y = self.front_pos
-            self._static[x, y] = (OBJECT_TO_IDX["empty"], 0, 0)
+        picked = self._picked_by(action)
         obs, _, _, _, _ = super(RoomGridLevel, self).step(action)
         self.carrying = None  # an object picked up is gone: the next stage picks again
         self.stage_steps += 1
