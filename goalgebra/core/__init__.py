@@ -1,2 +1,3 @@
 """The ground every stage stands on: the Boolean algebra of tasks and its missions
-(``algebra``), BabyAI's PickUpObj room (``env``) and rooms stepped together (``rollout``)."""
+(``algebra``), stages in time and their wording (``sequences``), BabyAI's PickUpObj room and its
+sequential form (``env``, ids in ``registry``) and rooms stepped together (``rollout``)."""
