@@ -191,7 +191,7 @@ def test_a_plain_finetune_makes_a_translator_of_the_whole_language(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "expression: pickup_key and not pickup_blue" in result.stdout
     one_line_error(cli("follow", "pick up a red or blue key", "--model", out),
-                   "confidently")  # "or" was never trained on: 68% of readings agree
+                   "read 'or' in 'pick up a red or blue key' confidently")  # never trained on
     # a mission in time: cut into stages, each read by the translator, acted on in turn
     mission = "pick up a box that is not red after you pick up the green key"
     result = cli("translate", "--model", out, mission)

@@ -132,7 +132,8 @@ def test_a_mission_read_without_confidence_is_refused(encoder):
     than half the sampled readings agree; "green" is its own word."""
     tr = PhraseTranslator(*encoder, PhraseConfig(min_confidence=0.5))
     assert tr.confidence("pick up the orange ball") < 0.5
-    with pytest.raises(TranslatorError, match="'pick up the orange ball' confidently"):
+    with pytest.raises(TranslatorError, match="read 'orange' in 'pick up the orange ball' "
+                       "confidently"):
         tr.check_readable("pick up the orange ball")
     assert tr.confidence("pick up the green box") > 0.8
     tr.check_readable("pick up the green box")
@@ -197,7 +198,7 @@ def test_follow_reads_the_whole_language_and_refuses_what_it_cannot_read(encoder
     assert "expression: pickup_ball and not pickup_red" in result.stdout
     assert "result:     success" in result.stdout
     for mission, message in [("pick up the chartreuse ball", "unknown word 'chartreuse'"),
-                             ("pick up the orange ball", "confidently"),  # < 50% agree
+                             ("pick up the orange ball", "read 'orange' in"),  # < 50% agree
                              ("pick up the red ball " * 2500, "mission too long"),
                              ("", "empty mission")]:
         one_line_error(cli("follow", mission, "--model", folder), message)

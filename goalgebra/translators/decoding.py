@@ -314,9 +314,14 @@ class AlgebraDecoder:
                                       "whole language (goalgebra finetune --preset extended)")
         share = self.confidence(mission) if self.min_confidence > 0 else 1.0
         if share < self.min_confidence:
-            raise TranslatorError(f"cannot read {mission[:40]!r} confidently: {share:.0%} of "
-                                  "sampled readings agree with the likeliest (at least "
-                                  f"{self.min_confidence:.0%} needed)")
+            raise TranslatorError(f"cannot read {self.unclear_part(mission)} confidently: "
+                                  f"{share:.0%} of sampled readings agree with the likeliest "
+                                  f"(at least {self.min_confidence:.0%} needed)")
+
+    def unclear_part(self, mission: str) -> str:
+        """How a refusal for want of confidence names what is unclear: the mission itself
+        here; a design that reads word by word names the word in doubt."""
+        return repr(mission[:40])
 
     @torch.no_grad()
     def translate(self, mission: str) -> tuple[str, float]:

@@ -297,6 +297,9 @@ class FastTokenizer:
                     .ids}
         return _Batch(self.backend.encode_batch(text, add_special_tokens=add_special_tokens))
 
+    def convert_ids_to_tokens(self, ids: list[int]) -> list[str]:
+        return [self.backend.id_to_token(i) for i in ids]
+
     def convert_tokens_to_ids(self, tokens: str | list[str]) -> int | list[int]:
         if isinstance(tokens, str):
             return self.backend.token_to_id(tokens)

@@ -50,6 +50,7 @@ from goalgebra.core.algebra import (
     Prim,
     conjunction,
     disjunction,
+    goal_mask,
     mission_words,
 )
 from goalgebra.options import setting, validate
@@ -233,6 +234,28 @@ class PhraseTranslator(AlgebraDecoder):
 
     def to_text(self, seq: list[int]) -> str:
         return read_roles(seq)
+
+    @torch.no_grad()
+    def unclear_part(self, mission: str) -> str:
+        """The word in doubt: the one whose other roles, each put alone into the likeliest
+        reading, most often change the goal set read, weighted by their probabilities
+        ("orange" in "pick up the orange ball": yellow, red and purple share it); named whole
+        (its subwords joined) and quoted, with the mission."""
+        probs = self.role_log_probs(mission).exp()
+        greedy = probs.argmax(-1).tolist()
+        target = goal_mask(read_roles(greedy))
+
+        def doubt(t: int) -> float:
+            return sum(float(probs[t, r]) for r in range(len(ROLES))
+                       if r != greedy[t] and probs[t, r] > 0
+                       and goal_mask(read_roles(greedy[:t] + [r] + greedy[t + 1:])) != target)
+        t = max(range(len(greedy)), key=doubt)
+        pieces = self.tokenizer.convert_ids_to_tokens(self.context(mission).tolist())
+        start = next(i for i in range(t, -1, -1) if not pieces[i].startswith("##"))
+        end = next((i for i in range(t + 1, len(pieces)) if not pieces[i].startswith("##")),
+                   len(pieces))
+        word = pieces[start] + "".join(p.removeprefix("##") for p in pieces[start + 1:end])
+        return f"{word[:40]!r} in {mission[:40]!r}"
 
     @torch.no_grad()
     def check_readable(self, mission: str) -> None:
