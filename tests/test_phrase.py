@@ -215,3 +215,34 @@ def test_a_word_reads_only_as_the_primitives_its_embedding_is_near(encoder):
     assert logp[words.index("yellow"), yellow] > -1
     assert logp[words.index("violet"), purple] > float("-inf")
     assert torch.isfinite(logp[:, SKIP]).all() and torch.isfinite(logp[:, NOT]).all()
+
+
+def test_fine_tuning_learns_the_reading_that_negates_with_fewest_words(encoder):
+    """"a ball that is not red" reads the same with "is" as ``not`` as without, so logic
+    feedback alone rewards both; the reward taken off each word read as ``not`` (``not_cost``)
+    makes the reading that negates with "not" alone the one learned, and "a ball that is red"
+    then is not read as an exclusion. Four seeds, with and without the cost."""
+    from goalgebra.translators.finetune import FinetuneConfig, finetune, make_optimizer
+    from goalgebra.translators.phrase import NOT
+    from goalgebra.values.exact import ExactValues
+
+    tasks = [("pick up a ball that is not red", "pickup_ball and not pickup_red"),
+             ("pick up a box that is neither grey nor yellow",
+              "pickup_box and not (pickup_grey or pickup_yellow)")]
+    p_is_not = {}
+    for cost in (0.0, 0.02):
+        for seed in range(4):
+            torch.manual_seed(seed)
+            tr = PhraseTranslator(*encoder, PhraseConfig(not_cost=cost))
+            assert tr.reading_cost([NOT, 0, NOT, NOT]) == pytest.approx(3 * cost)
+            config = FinetuneConfig(solved_confidence=0.9, seed=seed)
+            optimizer = make_optimizer(tr, config)
+            for mission, truth in tasks:
+                assert finetune(tr, optimizer, mission, truth, ExactValues(), config,
+                                log=lambda _: None)["solved"]
+            is_word = tr.tokenizer.tokenize("pick up a ball that is red").index("is")
+            p_is_not[cost, seed] = float(tr.role_log_probs("pick up a ball that is red")
+                                         [is_word, NOT].exp())
+    with_cost = [p_is_not[0.02, s] for s in range(4)]
+    without = [p_is_not[0.0, s] for s in range(4)]
+    assert max(with_cost) < 0.3 and sum(with_cost) < sum(without) - 0.6, p_is_not

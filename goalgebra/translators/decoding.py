@@ -271,6 +271,11 @@ class AlgebraDecoder:
         """The expression text of a sequence (the end token dropped)."""
         return " ".join(self.tokens[t] for t in seq if t != self.end)
 
+    def reading_cost(self, seq: list[int]) -> float:
+        """What fine-tuning takes off a sequence's reward for how it reads, beside what it
+        reads (the phrase translator's parsimony); none here."""
+        return 0.0
+
     @torch.no_grad()
     def confidence(self, mission: str, samples: int = CONFIDENCE_SAMPLES) -> float:
         """The share of expressions sampled at temperature 1 (a fixed seed) whose goal set is

@@ -145,7 +145,8 @@ def _update(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, missio
                                                        config.temperature, generator=gen)
     rewards = step_rewards([translator.to_text(q) for q in seqs], truth, values, config,
                            reward_rooms, seed=int(rng.integers(2**31)))
-    r = torch.tensor(rewards)
+    r = torch.tensor([reward - translator.reading_cost(q) for reward, q in zip(rewards, seqs,
+                                                                              strict=True)])
     if config.update == "paper":
         loss = -(r * translator.subword_log_prob(mission, seqs)).sum()
     elif torch.all(r == r[0]) and config.on_equal == "push":  # the paper's loss, batched

@@ -24,7 +24,9 @@ skipping it, and for the operator words which operator, but never lets "nor" sta
 between a colour and a type, negation by exclusion) and the embeddings carry what a word
 never trained on means: "violet" reads as purple and "sphere" as ball before any training.
 Each word's role is drawn independently, so an expression's log-probability is the sum over
-the words; ``AlgebraDecoder``'s fine-tuning (``finetune.py``) trains it unchanged. The
+the words; ``AlgebraDecoder``'s fine-tuning (``finetune.py``) trains it, less a small reward
+for each word read as ``not`` (``not_cost``), so that of readings with the same goal set the
+one that negates with the fewest words is learned. The
 encoder's contextual states are not used: the grammar already says what context would.
 
 A mission is refused (``check_readable``) when a word is unknown to the pretrained tokenizer
@@ -85,6 +87,10 @@ class PhraseConfig:
                                           "starting a phrase")
     min_confidence: float = setting(MIN_CONFIDENCE, "phrase: refuse a mission when fewer "
                                     "sampled readings agree with the likeliest", minimum=0)
+    not_cost: float = setting(0.02, "phrase: reward fine-tuning takes off a reading for each "
+                                    "word it reads as not: of readings of the same goal set, "
+                                    "the one that negates with the fewest words is learned",
+                              minimum=0)
 
     def __post_init__(self):
         validate(self)
@@ -234,6 +240,11 @@ class PhraseTranslator(AlgebraDecoder):
 
     def to_text(self, seq: list[int]) -> str:
         return read_roles(seq)
+
+    def reading_cost(self, seq: list[int]) -> float:
+        # "a ball that is not red" reads the same with "is" as `not` as without: rewarded
+        # alike, RL learnt "is" as `not` (p 0.94), and then "a ball that is red" as an exclusion.
+        return self.config.not_cost * sum(r == NOT for r in seq)
 
     @torch.no_grad()
     def unclear_part(self, mission: str) -> str:
