@@ -241,8 +241,9 @@ def test_fine_tuning_learns_the_reading_that_negates_with_fewest_words(encoder):
                 assert finetune(tr, optimizer, mission, truth, ExactValues(), config,
                                 log=lambda _: None)["solved"]
             is_word = tr.tokenizer.tokenize("pick up a ball that is red").index("is")
-            p_is_not[cost, seed] = float(tr.role_log_probs("pick up a ball that is red")
-                                         [is_word, NOT].exp())
+            with torch.no_grad():
+                p_is_not[cost, seed] = float(tr.role_log_probs("pick up a ball that is red")
+                                             [is_word, NOT].exp())
     with_cost = [p_is_not[0.02, s] for s in range(4)]
     without = [p_is_not[0.0, s] for s in range(4)]
     assert max(with_cost) < 0.3 and sum(with_cost) < sum(without) - 0.6, p_is_not

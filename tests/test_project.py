@@ -13,11 +13,13 @@ def test_the_license_is_an_spdx_string():
     assert re.search(r'^license = "MIT"$', text, re.M), "license as an SPDX string"
 
 
-def test_the_readme_starts_with_the_two_commands():
+def test_the_readme_starts_with_the_two_commands_and_ci_runs_the_second():
     lines = (ROOT / "README.md").read_text().splitlines()
     block = lines[lines.index("```bash") + 1:lines.index("```bash") + 3]
     assert block == ["./setup.sh && .venv/bin/goalgebra reproduce",
-                     "./setup.sh --dev && .venv/bin/ruff check . && .venv/bin/python -m pytest -q"]
+                     "./setup.sh --dev && .venv/bin/ruff check . && "
+                     ".venv/bin/python -m pytest -q -n 2"]
+    assert block[1] in (ROOT / ".ci" / "run").read_text().splitlines()
 
 
 def test_the_readme_says_when_the_main_jobs_time_was_measured():
