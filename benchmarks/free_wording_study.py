@@ -1,10 +1,19 @@
 """Free wording (issue 36): each translator on the public set ``benchmarks/data/free_wording.csv``
 (321 missions, 128 goal sets): read to the right goal set, refused, or read wrongly (and so
-acted on), overall and by form.
+acted on), overall and by form; and whether a threshold on the readings' agreement (the share
+of sampled readings with the likeliest one's goal set, the translator's estimate of being
+right) could be calibrated to refuse the wrong readings.
 
     .venv/bin/python benchmarks/free_wording_study.py DIR... [--out benchmarks/results/free_wording]
 
-Writes reading.csv (a row per translator) and by_form.csv under --out; prints the wrong readings.
+Writes under --out: reading.csv (a row per translator), by_form.csv, missions.csv (a row per
+translator and mission: the reading, its agreement, right or not, refused or not, what the
+refusal named) and calibration.csv. Calibration: the missions split by wording (a mission
+with its colour and type words blanked; 87 wordings), even-numbered wordings to calibrate,
+odd to test; on the calibration half the lowest agreement threshold at which at most 0.5% of
+missions are read wrongly and acted on, then both halves at that threshold, and the
+reliability of agreement in five bins (share right of the readings in each). Prints the
+wrong readings.
 """
 
 from __future__ import annotations
@@ -44,6 +53,48 @@ def outcome(translator, mission: str, truth: set[str]) -> tuple[str, str]:
     return ("right" if kinds == truth else "wrong"), text
 
 
+def reading_record(translator, mission: dict) -> dict:
+    """What the translator makes of one mission, refusal or not: its likeliest reading,
+    whether that is right, its agreement, and the current rule's outcome."""
+    from goalgebra.translators.decoding import TranslatorError
+
+    truth = set(mission["truth"].split("; "))
+    result, said = outcome(translator, mission["mission"], truth)
+    try:
+        text, _ = translator.translate(mission["mission"])
+        right = {goal_name(g) for g in goal_indices(parse(text))} == truth
+        agreement = translator.confidence(mission["mission"])
+    except (TranslatorError, AlgebraError):
+        text, right, agreement = "", False, 0.0
+    return {"form": mission["form"], "mission": mission["mission"], "truth": mission["truth"],
+            "reading": text, "reading_right": right, "agreement": round(agreement, 4),
+            "outcome": result, "refusal": said if result == "refused" else ""}
+
+
+def calibration(records: list[dict], templates: list[int], wrong_cap: float = 0.005
+                ) -> tuple[float, list[dict], list[dict]]:
+    """(threshold, the two halves at it, reliability bins) as the module docstring says."""
+    def acted(half: list[dict], t: float) -> dict:
+        on = [r for r in half if r["agreement"] >= t and r["reading"]]
+        return {"missions": len(half),
+                "right": round(sum(r["reading_right"] for r in on) / len(half), 4),
+                "wrong_acted_on": round(sum(not r["reading_right"] for r in on) / len(half), 4)}
+    halves = {"calibrate": [r for r, k in zip(records, templates, strict=True) if k % 2 == 0],
+              "test": [r for r, k in zip(records, templates, strict=True) if k % 2 == 1]}
+    candidates = sorted({r["agreement"] for r in halves["calibrate"]} | {1.01})
+    threshold = next(t for t in candidates
+                     if acted(halves["calibrate"], t)["wrong_acted_on"] <= wrong_cap)
+    split = [{"half": h, "threshold": threshold, **acted(rs, threshold)}
+             for h, rs in halves.items()]
+    bins = []
+    for k in range(5):  # [0, 0.2), ..., [0.8, 1]; by index, as 0.4 + 0.2 > 0.6 in floats
+        inside = [r for r in records if r["reading"] and min(int(r["agreement"] * 5), 4) == k]
+        bins.append({"agreement": f"{k / 5:.1f}-{(k + 1) / 5:.1f}", "readings": len(inside),
+                     "share_right": round(sum(r["reading_right"] for r in inside)
+                                          / len(inside), 4) if inside else ""})
+    return threshold, split, bins
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("translators", nargs="+", metavar="DIR")
@@ -52,17 +103,18 @@ def main() -> None:
     args = ap.parse_args()
     from goalgebra.translators.models import load_translator
 
-    rows, by_form = [], []
+    rows, by_form, per_mission, calibrated = [], [], [], []
     missions = load_set()[:args.limit]
+    templates = template_numbers(missions)
     for folder in args.translators:
         translator, meta = load_translator(folder, for_reading=True)
         counts, forms = collections.Counter(), collections.defaultdict(collections.Counter)
-        for m in missions:
-            result, text = outcome(translator, m["mission"], set(m["truth"].split("; ")))
-            counts[result] += 1
-            forms[m["form"]][result] += 1
-            if result == "wrong":
-                print(f"  wrong ({folder}): {m['mission']!r} -> {text}")
+        records = [reading_record(translator, m) for m in missions]
+        for r in records:
+            counts[r["outcome"]] += 1
+            forms[r["form"]][r["outcome"]] += 1
+            if r["outcome"] == "wrong":
+                print(f"  wrong ({folder}): {r['mission']!r} -> {r['reading']}")
         n = len(missions)
         rows.append({"translator": folder, "design": meta.get("config", {}).get("design", "?"),
                      "missions": n, **{k: round(counts[k] / n, 4)
@@ -71,14 +123,39 @@ def main() -> None:
         by_form += [{"translator": folder, "form": f, "missions": sum(c.values()),
                      **{k: c[k] for k in ("right", "refused", "wrong")}}
                     for f, c in forms.items()]
+        per_mission += [{"translator": folder, **r} for r in records]
+        threshold, split, bins = calibration(records, templates)
+        calibrated += [{"translator": folder, "table": "split", **{k: row.get(k, "") for k in (
+            "half", "threshold", "missions", "right", "wrong_acted_on")}} for row in split]
+        calibrated += [{"translator": folder, "table": "reliability", "half": b["agreement"],
+                        "missions": b["readings"], "right": b["share_right"]} for b in bins]
+        print(f"  calibrated threshold {threshold:.3f}: " + "; ".join(
+            f"{row['half']} right {row['right']:.3f}, wrong acted on {row['wrong_acted_on']:.3f}"
+            for row in split))
     os.makedirs(args.out, exist_ok=True)
-    for name, table in (("reading.csv", rows), ("by_form.csv", by_form)):
+    for name, table in (("reading.csv", rows), ("by_form.csv", by_form),
+                        ("missions.csv", per_mission), ("calibration.csv", calibrated)):
         storage.write_with(os.path.join(args.out, name), lambda tmp, t=table: _csv(tmp, t))
+
+
+def template_numbers(missions: list[dict]) -> list[int]:
+    """Each mission's wording, numbered in order of first appearance: its form and its words
+    with those of ``COLORS`` and ``TYPES`` blanked, so that missions that differ only in the
+    colours and types they name fall in one half of the calibration split."""
+    from goalgebra.core.algebra import COLORS, TYPES
+
+    blank = set(COLORS) | set(TYPES)
+    numbers: dict[tuple[str, str], int] = {}
+    out = []
+    for m in missions:
+        shape = " ".join("_" if w in blank else w for w in m["mission"].lower().split())
+        out.append(numbers.setdefault((m["form"], shape), len(numbers)))
+    return out
 
 
 def _csv(tmp: str, rows: list[dict]) -> None:
     with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
         writer.writeheader()
         writer.writerows(rows)
 

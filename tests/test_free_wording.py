@@ -59,3 +59,30 @@ def test_what_the_mission_grammar_reads_agrees_with_the_truth():
         read += 1
         assert {goal_name(g) for g in goal_indices(expr)} == set(r["truth"].split("; ")), r
     assert read >= 20
+
+
+def test_the_refusal_threshold_is_calibrated_on_one_half_and_reported_on_the_other():
+    """Ten readings worked by hand: on the calibration half (even wordings) the wrong readings
+    have agreement 0.9 and 0.6, so the lowest threshold with none acted on is the next
+    agreement of that half above 0.9, 0.95; on the test half, at 0.95, one right reading of
+    five is acted on and the wrong one at 0.97 is too."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from free_wording_study import calibration
+
+    def rec(agreement, right):
+        return {"reading": "pickup_red", "agreement": agreement, "reading_right": right}
+    records = [rec(0.99, True), rec(0.9, False), rec(0.95, True), rec(0.6, False),
+               rec(0.5, True),  # calibration half: wordings 0, 2, 4, 6, 8
+               rec(0.97, False), rec(0.99, True), rec(0.8, True), rec(0.3, True),
+               rec(0.94, True)]  # test half: wordings 1, 3, 5, 7, 9
+    wordings = [0, 2, 4, 6, 8, 1, 3, 5, 7, 9]
+    threshold, split, bins = calibration(records, wordings)
+    assert threshold == 0.95
+    assert split == [{"half": "calibrate", "threshold": 0.95, "missions": 5, "right": 0.4,
+                      "wrong_acted_on": 0.0},
+                     {"half": "test", "threshold": 0.95, "missions": 5, "right": 0.2,
+                      "wrong_acted_on": 0.2}]
+    assert [b["readings"] for b in bins] == [0, 1, 1, 1, 7]  # 0.3 | 0.5 | 0.6 | 0.8 and up
+    assert bins[4]["share_right"] == round(5 / 7, 4)  # 0.9 and 0.97 wrong
