@@ -48,6 +48,8 @@ def test_the_speed_benchmarks_run(tiny_values, tmp_path):
     assert "| parse pickup_red |" in script("bench_startup.py", "--repeats", "1")
     assert "minigrid rooms / RoomBatch" in script("bench_control_step.py", "--steps", "1",
                                                   "--repeats", "1")
+    assert "speed-up" in script("bench_workers.py", "--trials", "2", "--tasks", "1",
+                                "--repeats", "1")
 
 
 @pytest.mark.slow
