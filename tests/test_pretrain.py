@@ -222,3 +222,31 @@ def test_a_checkpoint_loads_only_with_its_checksum(tokenizer, tmp_path):
         load_weights(tiny_bert(tokenizer), folder)
     with pytest.raises(TranslatorError, match="does not exist"):
         load_weights(tiny_bert(tokenizer), str(tmp_path / "none"))
+
+
+def test_the_corpus_packages_come_with_the_plain_install():
+    """Every package of the default corpus is required by goalgebra itself, directly or
+    through its requirements, leaving out extras (dev, ray): a plain ``./setup.sh`` then reads
+    the same corpus as a development install of the same versions (hypothesis, a test tool,
+    once made the two differ)."""
+    import re
+    from importlib.metadata import PackageNotFoundError, requires
+
+    from goalgebra.translators.pretrain import CORPUS_PACKAGES
+
+    def name(requirement: str) -> str:
+        return re.split(r"[\s\[<>=!~;(]", requirement, maxsplit=1)[0].lower().replace("_", "-")
+    closure, todo = set(), ["goalgebra"]
+    while todo:
+        package = todo.pop()
+        try:
+            needs = requires(package) or []
+        except PackageNotFoundError:
+            continue
+        for r in needs:
+            if "extra ==" in r.replace("extra==", "extra =="):
+                continue
+            if (n := name(r)) not in closure:
+                closure.add(n)
+                todo.append(n)
+    assert set(CORPUS_PACKAGES) <= closure, set(CORPUS_PACKAGES) - closure

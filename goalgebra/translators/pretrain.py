@@ -48,11 +48,13 @@ from goalgebra.translators.decoding import TranslatorError
 
 OBJECTIVES = ("span", "denoise")
 CORPUS_PACKAGES = ("numpy", "scipy", "torch", "transformers", "matplotlib", "networkx",
-                   "sympy", "pydantic", "rich", "hypothesis")
+                   "sympy", "pydantic", "rich")
 """Where the corpus comes from: the docstrings of these installed packages (permissive open
 licences: numpy, scipy, networkx, sympy BSD; torch BSD-3/Apache-2.0; transformers Apache-2.0;
-matplotlib its PSF-based licence; pydantic, rich MIT; hypothesis MPL-2.0); those not installed
-are skipped, and the packages read are recorded with their versions."""
+matplotlib its PSF-based licence; pydantic, rich MIT), each one that ``./setup.sh`` installs
+without ``--dev``, so that the same versions give the same corpus with or without the test
+tools; those not installed are skipped, and the packages read are recorded with their
+versions."""
 
 # The words of missions: colours, types and their synonyms, and the verbs of every wording.
 MISSION_WORDS = frozenset(COLORS + TYPES + tuple(SYNONYMS.values())
