@@ -58,6 +58,8 @@ R = {name.removeprefix("pickup_"): i for i, name in enumerate(ROLES)}
     # "a ball that is not red or a blue key": a break after an exclusion ends it
     ([BREAK, R["ball"], SKIP, SKIP, NOT, R["red"], SKIP, BREAK, R["blue"], R["key"]],
      "pickup_ball and not pickup_red or pickup_blue and pickup_key"),
+    # "a non-red box": an exclusion holds one kind, the type after it is named, not excluded
+    ([BREAK, NOT, SKIP, R["red"], R["box"]], "pickup_box and not pickup_red"),
     # "a purple object", and a mission naming nothing (any object)
     ([BREAK, R["purple"], SKIP], "pickup_purple"),
     ([SKIP, SKIP], "pickup_box or pickup_ball or pickup_key"),

@@ -153,8 +153,11 @@ def read_roles(roles: list[int]) -> str:
     right after ``not`` does not end the phrase ("that is not a box"). A mission that names
     nothing reads as any object (every sequence of roles is a well-formed expression). A
     colour after a type outside an exclusion also starts a phrase ("a red box or any blue
-    ball": in English the colour comes before the noun it qualifies)."""
+    ball": in English the colour comes before the noun it qualifies). An exclusion holds one
+    kind of word: a type after excluded colours, or a colour after an excluded type, ends it
+    ("a non-red box" excludes red, not boxes)."""
     phrases, phrase, excluding, due = [], ([], [], [], []), False, False
+    excluded_colours: bool | None = None  # the kind the current exclusion holds, once named
 
     def close():
         if any(phrase):
@@ -165,14 +168,20 @@ def read_roles(roles: list[int]) -> str:
             phrase, excluding = ([], [], [], []), False
         elif r == NOT:
             excluding = due = True
+            excluded_colours = None
         elif r < len(PRIMITIVES):
             word = PRIMITIVES[r].removeprefix("pickup_")
-            if word in COLORS and phrase[1] and not excluding:
+            colour = word in COLORS
+            if excluding and excluded_colours is not None and colour != excluded_colours:
+                excluding = False
+            if colour and phrase[1] and not excluding:
                 close()
                 phrase = ([], [], [], [])
-            slot = (2 if word in COLORS else 3) if excluding else (0 if word in COLORS else 1)
+            slot = (2 if colour else 3) if excluding else (0 if colour else 1)
             if word not in phrase[slot]:
                 phrase[slot].append(word)
+            if excluding:
+                excluded_colours = colour
             due = False
     close()
     return str(disjunction(*phrases)) if phrases else str(_phrase_expr([], [], [], []))
