@@ -60,6 +60,8 @@ R = {name.removeprefix("pickup_"): i for i, name in enumerate(ROLES)}
      "pickup_ball and not pickup_red or pickup_blue and pickup_key"),
     # "a non-red box": an exclusion holds one kind, the type after it is named, not excluded
     ([BREAK, NOT, SKIP, R["red"], R["box"]], "pickup_box and not pickup_red"),
+    # "an object that is not a key or a box": the break lists more of the excluded kind
+    ([BREAK, SKIP, SKIP, SKIP, NOT, BREAK, R["key"], SKIP, BREAK, R["box"]], "pickup_ball"),
     # "a purple object", and a mission naming nothing (any object)
     ([BREAK, R["purple"], SKIP], "pickup_purple"),
     ([SKIP, SKIP], "pickup_box or pickup_ball or pickup_key"),

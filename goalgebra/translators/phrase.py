@@ -155,14 +155,28 @@ def read_roles(roles: list[int]) -> str:
     colour after a type outside an exclusion also starts a phrase ("a red box or any blue
     ball": in English the colour comes before the noun it qualifies). An exclusion holds one
     kind of word: a type after excluded colours, or a colour after an excluded type, ends it
-    ("a non-red box" excludes red, not boxes)."""
+    ("a non-red box" excludes red, not boxes); and a break inside one goes on excluding when
+    all the words up to the next break name that kind ("not a key or a box", but "not red or
+    a blue key" starts a phrase)."""
     phrases, phrase, excluding, due = [], ([], [], [], []), False, False
     excluded_colours: bool | None = None  # the kind the current exclusion holds, once named
 
     def close():
         if any(phrase):
             phrases.append(_phrase_expr(*phrase))
-    for r in roles:
+
+    def lists_excluded_kind(start: int) -> bool:
+        words = []
+        for r in roles[start:]:
+            if r in (BREAK, NOT):
+                break
+            if r < len(PRIMITIVES):
+                words.append(PRIMITIVES[r].removeprefix("pickup_") in COLORS)
+        return bool(words) and all(c == excluded_colours for c in words)
+    for i, r in enumerate(roles):
+        if r == BREAK and excluding and excluded_colours is not None and \
+                lists_excluded_kind(i + 1):
+            continue
         if r == BREAK and not due:
             close()
             phrase, excluding = ([], [], [], []), False
