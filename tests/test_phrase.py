@@ -62,6 +62,8 @@ R = {name.removeprefix("pickup_"): i for i, name in enumerate(ROLES)}
     ([BREAK, NOT, SKIP, R["red"], R["box"]], "pickup_box and not pickup_red"),
     # "an object that is not a key or a box": the break lists more of the excluded kind
     ([BREAK, SKIP, SKIP, SKIP, NOT, BREAK, R["key"], SKIP, BREAK, R["box"]], "pickup_ball"),
+    # "grab a key that is yellow": a colour no type follows qualifies the noun before it
+    ([SKIP, BREAK, R["key"], SKIP, SKIP, R["yellow"]], "pickup_yellow and pickup_key"),
     # "a purple object", and a mission naming nothing (any object)
     ([BREAK, R["purple"], SKIP], "pickup_purple"),
     ([SKIP, SKIP], "pickup_box or pickup_ball or pickup_key"),

@@ -152,12 +152,13 @@ def read_roles(roles: list[int]) -> str:
     colours and types named (all when none is), less those named after ``not``. A ``break``
     right after ``not`` does not end the phrase ("that is not a box"). A mission that names
     nothing reads as any object (every sequence of roles is a well-formed expression). A
-    colour after a type outside an exclusion also starts a phrase ("a red box or any blue
-    ball": in English the colour comes before the noun it qualifies). An exclusion holds one
-    kind of word: a type after excluded colours, or a colour after an excluded type, ends it
-    ("a non-red box" excludes red, not boxes); and a break inside one goes on excluding when
-    all the words up to the next break name that kind ("not a key or a box", but "not red or
-    a blue key" starts a phrase)."""
+    colour after a type outside an exclusion also starts a phrase when a type follows it ("a
+    red box or any blue ball": in English the colour comes before the noun it qualifies); one
+    that no type follows qualifies the noun before it ("a key that is yellow"). An exclusion
+    holds one kind of word: a type after excluded colours, or a colour after an excluded type,
+    ends it ("a non-red box" excludes red, not boxes); and a break inside one goes on
+    excluding when all the words up to the next break name that kind ("not a key or a box",
+    but "not red or a blue key" starts a phrase)."""
     phrases, phrase, excluding, due = [], ([], [], [], []), False, False
     excluded_colours: bool | None = None  # the kind the current exclusion holds, once named
 
@@ -165,13 +166,18 @@ def read_roles(roles: list[int]) -> str:
         if any(phrase):
             phrases.append(_phrase_expr(*phrase))
 
-    def lists_excluded_kind(start: int) -> bool:
+    def kinds_up_to_break(start: int) -> list[bool]:
+        """Whether each primitive word from ``start`` to the next break or not is a colour."""
         words = []
         for r in roles[start:]:
             if r in (BREAK, NOT):
                 break
             if r < len(PRIMITIVES):
                 words.append(PRIMITIVES[r].removeprefix("pickup_") in COLORS)
+        return words
+
+    def lists_excluded_kind(start: int) -> bool:
+        words = kinds_up_to_break(start)
         return bool(words) and all(c == excluded_colours for c in words)
     for i, r in enumerate(roles):
         if r == BREAK and excluding and excluded_colours is not None and \
@@ -188,7 +194,8 @@ def read_roles(roles: list[int]) -> str:
             colour = word in COLORS
             if excluding and excluded_colours is not None and colour != excluded_colours:
                 excluding = False
-            if colour and phrase[1] and not excluding:
+            if colour and phrase[1] and not excluding and \
+                    not all(kinds_up_to_break(i + 1)):
                 close()
                 phrase = ([], [], [], [])
             slot = (2 if colour else 3) if excluding else (0 if colour else 1)
