@@ -76,7 +76,8 @@ def test_rooms_keep_their_task_and_refuse_bad_ones():
     batch.reset_room(0, 6)  # the task stays, as the env keeps options["task"]
     assert batch.mission(0).endswith("key")
     batch.reset_room(1, None)  # no seed: minigrid draws from entropy, a conjunction a room
-    assert batch.present[1].sum() == 2
+    # the target and one distractor, which shares its kind in 1 room of 18 (so not always 2)
+    assert 1 <= batch.present[1].sum() <= 2 and batch.present[1] @ batch.accepted[1] >= 1
     with pytest.raises(ValueError, match="accepts no object"):
         batch.reset_room(0, 1, "pickup_red and pickup_blue")
     assert batch.mission(0).endswith("key")  # a refused task changes nothing
