@@ -24,7 +24,7 @@ import torch
 import goalgebra  # noqa: F401  (registers the environments)
 from goalgebra.core.algebra import CONJUNCTIONS
 from goalgebra.core.env import PickUpObjEnv
-from goalgebra.core.rollout import RoomBatch, seeded_room
+from goalgebra.core.rollout import RoomBatch, joint, seeded_room
 from goalgebra.translators.feedback import env_reward
 from goalgebra.values.compose import ComposedPolicy
 from goalgebra.values.dqn_run import values_of
@@ -82,9 +82,16 @@ def random_actions(rooms: RoomBatch, steps: int) -> float:
     return done / (time.perf_counter() - start)
 
 
-def rollouts(rooms: RoomBatch, values, steps: int) -> float:
+def rollouts(rooms: RoomBatch, values, steps: int, together: bool = False) -> float:
+    """The 18 conjunctions' composed policies, ``len(rooms)`` episodes each: one task after
+    another (the batch empties at the end of each), or ``together`` (``run_jobs``)."""
     start, total = time.perf_counter(), 0
     while total < steps:
+        if together:
+            act = joint([ComposedPolicy(values, task) for task in CONJUNCTIONS])
+            runs = rooms.run_jobs(act, CONJUNCTIONS, len(rooms), seed=total)
+            total += sum(e.steps for episodes in runs for e in episodes)
+            continue
         for task in CONJUNCTIONS:
             total += sum(e.steps for e in rooms.run(ComposedPolicy(values, task), task,
                                                     len(rooms), seed=total))
@@ -130,6 +137,8 @@ def main() -> None:
             for n in (32, 256):
                 cases[f"{name} composed policy, RoomBatch x{n}, {d} distractor(s)"] = \
                     lambda v=v, d=d, n=n: rollouts(RoomBatch(n, num_distractors=d), v, args.steps)
+            cases[f"{name} composed policy, RoomBatch x256 tasks together, {d} distractor(s)"] = \
+                lambda v=v, d=d: rollouts(RoomBatch(256, num_distractors=d), v, args.steps, True)
     timed = {}
     for name, v in values.items():
         timed[f"50-rollout env reward, {name} values, minigrid rooms x50 (ms)"] = \
@@ -155,7 +164,7 @@ def main() -> None:
     for name in values:
         for d in (1, 4):
             old = medians[f"{name} composed policy, minigrid rooms x32, {d} distractor(s)"]
-            for n in (32, 256):
+            for n in ("32", "256", "256 tasks together"):
                 new = medians[f"{name} composed policy, RoomBatch x{n}, {d} distractor(s)"]
                 print(f"{name} composed, {d} distractor(s), RoomBatch x{n} / minigrid rooms x32: "
                       f"{new / old:.1f}x")

@@ -25,8 +25,8 @@ class FixedRooms:
     def __init__(self, wins):
         self.wins = wins
 
-    def run(self, policy, task, episodes, seed=0):
-        return [Episode(i, i < self.wins, 5, 0) for i in range(episodes)]
+    def run_jobs(self, act, tasks, episodes, seed=0):
+        return [[Episode(i, i < self.wins, 5, 0) for i in range(episodes)] for _ in tasks]
 
 
 @pytest.mark.parametrize("wins, expected", [(10, 1.0), (0, -2.0), (7, (7 - 2 * 3) / 10)])
@@ -52,3 +52,28 @@ def test_env_rewards_share_their_rooms_within_a_step():
     rewards = step_rewards(texts, TRUTH, ExactValues(), config, RoomBatch(20), seed=5)
     assert rewards[0] == 1.0 and rewards[1] == rewards[2]  # same rooms: same reward
     assert all(r <= rewards[0] for r in rewards)  # partial expressions never beat the truth
+
+
+def test_env_rewards_of_a_step_rolled_out_together_are_each_texts_own_rollouts():
+    """All the samples of a step in one batch (``env_rewards``) score as each would alone in
+    minigrid's own env, episode by episode in the same seeded rooms (the oracle: ``act_out``
+    on ``PickUpObjEnv``, one room at a time)."""
+    from goalgebra.core.env import PickUpObjEnv
+    from goalgebra.core.rollout import episode_seed
+    from goalgebra.translators.feedback import env_rewards
+    from goalgebra.values.compose import act_out
+
+    exact, episodes, seed = ExactValues(), 12, 3
+    texts = ["pickup_red", TRUTH, "and", "pickup_key or pickup_red", "not pickup_ball",
+             "pickup_red"]
+    together = env_rewards(texts, TRUTH, exact, RoomBatch(30), episodes, seed)
+    env = PickUpObjEnv(task=TRUTH)
+    for text, reward in zip(texts, together, strict=True):
+        if text == "and":
+            assert reward == -1.0
+            continue
+        policy = ComposedPolicy(exact, text)
+        wins = sum(act_out(policy, env, episode_seed(seed, i))["success"]
+                   for i in range(episodes))
+        assert reward == pytest.approx((wins - 2 * (episodes - wins)) / episodes), text
+    assert len(set(together)) >= 3  # the texts differ in what they score

@@ -89,6 +89,10 @@ def test_values_of_the_goals_present_match_every_goals_and_so_do_the_actions():
         for name in VALUE_FUNCTIONS:
             torch.testing.assert_close(some[name][present], full[name][present])
             assert (some[name][~present] == 0).all()
+        wanted = {"pickup_key", "MIN"}  # asked for some: those are the same values
+        for name, q in values(rooms.obs, present, wanted).items():
+            assert name in wanted
+            torch.testing.assert_close(q[present], full[name][present])
         for task in CONJUNCTIONS + EXTENDED:
             expr = as_expr(task)
             assert torch.equal(greedy_actions(compose(expr, some), present),

@@ -9,7 +9,7 @@ env over thousands of random action sequences. The gymnasium env stays minigrid'
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -50,6 +50,8 @@ from goalgebra.core.env import (
 ROOMS = 32  # rooms stepped together when evaluating
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(observations [B, ...], goals present [B, G]) -> actions [B]."""
+JobPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""(observations [B, ...], goals present [B, G], each row's job [B]) -> actions [B]."""
 EMPTY, WALL = OBJECT_TO_IDX["empty"], OBJECT_TO_IDX["wall"]
 AGENT_COLOUR = COLOR_TO_IDX["red"]  # what FullyObsWrapper writes in the agent's cell
 DIR_VEC = np.array(DIR_TO_VEC, dtype=np.int64)  # direction -> (dx, dy): right, down, left, up
@@ -83,28 +85,24 @@ class MinigridDraws:
     BLOCK = 16  # 64-bit outputs read at a time: about what one room draws
 
     def __init__(self, seed: int | None):
-        self.bits = np.random.PCG64(seed)
-        self.words: list[int] = []
-        self.next_word = 0
+        self.next_word = self._words(np.random.PCG64(seed)).__next__
 
-    def _word(self) -> int:
-        i = self.next_word
-        if i == len(self.words):
-            self.words = [half for raw in self.bits.random_raw(self.BLOCK).tolist()
-                          for half in (raw & 0xFFFFFFFF, raw >> 32)]
-            i = 0
-        self.next_word = i + 1
-        return self.words[i]
+    @classmethod
+    def _words(cls, bits: np.random.PCG64) -> Iterator[int]:
+        while True:
+            for raw in bits.random_raw(cls.BLOCK).tolist():
+                yield raw & 0xFFFFFFFF
+                yield raw >> 32
 
     def integers(self, low: int, high: int) -> int:
         n = high - low
         if n == 1:
             return low
-        m = self._word() * n
+        m = self.next_word() * n
         if m & 0xFFFFFFFF < n:
             threshold = (2**32 - n) % n
             while m & 0xFFFFFFFF < threshold:
-                m = self._word() * n
+                m = self.next_word() * n
         return low + (m >> 32)
 
 
@@ -352,30 +350,40 @@ class RoomBatch:
 
     def run(self, policy: Policy, task: str | Expr, episodes: int, seed: int = 0) -> list[Episode]:
         """Run ``episodes`` episodes of ``task``; episode i is seeded ``episode_seed(seed, i)``."""
-        running: dict[int, int] = {}  # room slot -> episode index
-        results: list[Episode | None] = [None] * episodes
-        next_episode = 0
+        return self.run_jobs(lambda obs, present, job: policy(obs, present), [task], episodes,
+                             seed)[0]
+
+    def run_jobs(self, act: JobPolicy, tasks: Sequence[str | Expr], episodes: int,
+                 seed: int = 0) -> list[list[Episode]]:
+        """Run ``episodes`` episodes of each job j, in rooms of task ``tasks[j]``, every job in
+        the same batch: a room freed by one job's episode takes the next waiting one of any
+        job, so the batch stays full until the last episodes. Episode i of every job is seeded
+        ``episode_seed(seed, i)``: jobs of one task meet the same rooms. ``act`` gets the job of
+        each row."""
+        waiting = ((j, i) for i in range(episodes) for j in range(len(tasks)))
+        running: dict[int, tuple[int, int]] = {}  # room slot -> (job, episode)
+        results: list[list[Episode | None]] = [[None] * episodes for _ in tasks]
+        job_of_slot = np.zeros(len(self), dtype=np.int64)
 
         def start(slot: int) -> None:
-            nonlocal next_episode
-            if next_episode >= episodes:
+            job, i = next(waiting, (None, None))
+            if job is None:
                 running.pop(slot, None)
                 return
-            self.reset_room(slot, episode_seed(seed, next_episode), task)
-            running[slot] = next_episode
-            next_episode += 1
+            self.reset_room(slot, episode_seed(seed, i), tasks[job])
+            running[slot], job_of_slot[slot] = (job, i), job
 
-        for slot in range(min(len(self), episodes)):
+        for slot in range(min(len(self), episodes * len(tasks))):
             start(slot)
         while running:
             slots = np.fromiter(running, dtype=np.int64)
-            actions = policy(self.obs[slots], self.present[slots])
+            actions = act(self.obs[slots], self.present[slots], job_of_slot[slots])
             _, reached, ended, success = self.step(slots, np.asarray(actions))
             for k in np.flatnonzero(ended).tolist():
                 slot = int(slots[k])
-                i = running[slot]
-                results[i] = Episode(episode_seed(seed, i), bool(success[k]),
-                                     int(self.steps[slot]), int(reached[k]))
+                job, i = running[slot]
+                results[job][i] = Episode(episode_seed(seed, i), bool(success[k]),
+                                          int(self.steps[slot]), int(reached[k]))
                 start(slot)
         return results  # type: ignore[return-value]
 
@@ -386,12 +394,32 @@ def summarize(episodes: list[Episode]) -> dict[str, float | int]:
             "mean_steps": float(np.mean([e.steps for e in episodes]))}
 
 
+def joint(policies: Sequence[Policy]) -> JobPolicy:
+    """One policy for several jobs (``RoomBatch.run_jobs``): the policies' own ``join`` when
+    they are of one class that has it (the composed policy passes the value functions once
+    for the whole batch), otherwise each policy on its own rows."""
+    kind = type(policies[0])
+    if hasattr(kind, "join") and all(type(p) is kind for p in policies):
+        return kind.join(policies)
+
+    def act(obs: np.ndarray, present: np.ndarray, job: np.ndarray) -> np.ndarray:
+        actions = np.zeros(len(obs), dtype=np.int64)
+        for j in np.unique(job).tolist():
+            rows = job == j
+            actions[rows] = policies[j](obs[rows], present[rows])
+        return actions
+    return act
+
+
 def evaluate(policy_for: Callable[[str], Policy], tasks: Iterable[str | Expr], episodes: int,
              seed: int = 0, num_envs: int = ROOMS, **env_kwargs) -> dict:
-    """Success of each task's policy, as the JSON ``goalgebra evaluate --json`` prints."""
-    batch = RoomBatch(min(num_envs, episodes), **env_kwargs)
+    """Success of each task's policy, as the JSON ``goalgebra evaluate --json`` prints. The
+    tasks run together in one batch of ``num_envs`` rooms."""
+    tasks = list(tasks)
     report = {}
-    for task in tasks:
-        report[canonical(task)] = summarize(batch.run(policy_for(task), task, episodes, seed))
+    if tasks:
+        batch = RoomBatch(min(num_envs, episodes * len(tasks)), **env_kwargs)
+        results = batch.run_jobs(joint([policy_for(t) for t in tasks]), tasks, episodes, seed)
+        report = {canonical(t): summarize(r) for t, r in zip(tasks, results, strict=True)}
     mean = float(np.mean([r["success"] for r in report.values()])) if report else 0.0
     return {"tasks": report, "mean_success": mean}

@@ -31,7 +31,7 @@ from goalgebra.core.env import DISTRACTORS
 from goalgebra.core.rollout import ROOMS, RoomBatch
 from goalgebra.options import setting, validate
 from goalgebra.translators.decoding import FROZEN, AlgebraDecoder
-from goalgebra.translators.feedback import env_reward, logic_reward
+from goalgebra.translators.feedback import env_rewards, logic_reward
 from goalgebra.translators.models import (
     TranslatorConfig,
     build_translator,
@@ -175,9 +175,7 @@ def step_rewards(texts: list[str], truth: str | Expr, values: ValueFunctions,
     often, since the two differ only in the few rooms where a distractor shares the colour."""
     if config.feedback == "logic":
         return [logic_reward(t, truth) for t in texts]
-    cache = {t: env_reward(t, truth, values, reward_rooms, config.rollouts, seed=seed)
-             for t in dict.fromkeys(texts)}
-    return [cache[t] for t in texts]
+    return env_rewards(texts, truth, values, reward_rooms, config.rollouts, seed=seed)
 
 
 def finetune(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, mission: str,
@@ -192,7 +190,8 @@ def finetune(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, missi
     gen = torch.Generator().manual_seed(config.seed)
     distractors = config.num_distractors
     rooms = RoomBatch(max(1, min(ROOMS, config.check_episodes)), num_distractors=distractors)
-    reward_rooms = RoomBatch(min(50, config.rollouts), num_distractors=distractors)
+    # every distinct sample of a step rolls out together: room for all of them
+    reward_rooms = RoomBatch(config.rollouts * config.samples_per_step, num_distractors=distractors)
     checks, updates, ok, step = [], 0, False, 0
     for step in range(config.max_steps + 1):
         if step % config.check_every == 0:

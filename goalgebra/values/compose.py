@@ -7,7 +7,7 @@ algebra of Nangue Tasse et al. (2020): OR = max, AND = min, NOT = (Q_MAX + Q_MIN
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -17,11 +17,24 @@ from goalgebra.core.algebra import And, Expr, Not, Or, Prim, as_expr
 
 
 class ValueFunctions(Protocol):
-    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None
-                 ) -> Mapping[str, torch.Tensor]:
-        """Q ``[B, goals, actions]`` per name; given ``present [B, goals]``, the values at
-        goals not present may be any finite number (a policy masks them out)."""
+    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None,
+                 names: Collection[str] | None = None) -> Mapping[str, torch.Tensor]:
+        """Q ``[B, goals, actions]`` per name (at least those in ``names``, given); given
+        ``present [B, goals]``, the values at goals not present may be any finite number (a
+        policy masks them out)."""
         ...
+
+
+def value_names(expr: Expr) -> frozenset[str]:
+    """The value functions ``compose(expr, .)`` reads."""
+    match expr:
+        case Prim(name):
+            return frozenset([name])
+        case Not(arg):
+            return value_names(arg) | {"MAX", "MIN"}
+        case And(left, right) | Or(left, right):
+            return value_names(left) | value_names(right)
+    raise TypeError(f"not an expression: {expr!r}")
 
 
 def compose(expr: Expr, q: Mapping[str, torch.Tensor]) -> torch.Tensor:
@@ -54,11 +67,36 @@ class ComposedPolicy:
     def __init__(self, values: ValueFunctions, task: str | Expr):
         self.values = values
         self.expr = as_expr(task)
+        self.names = value_names(self.expr)
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray, goals_present: np.ndarray) -> np.ndarray:
-        q = compose(self.expr, self.values(obs, goals_present))
+        q = compose(self.expr, self.values(obs, goals_present, self.names))
         return greedy_actions(q, goals_present).cpu().numpy()
+
+    @staticmethod
+    def join(policies: Sequence[ComposedPolicy]) -> Callable:
+        """Act for several composed policies at once, row by row (``RoomBatch.run_jobs``): one
+        pass of each set of value functions for the whole batch."""
+        names: dict[int, frozenset[str]] = {}  # id(values) -> what the policies read of them
+        for p in policies:
+            names[id(p.values)] = names.get(id(p.values), frozenset()) | p.names
+
+        @torch.no_grad()
+        def act(obs: np.ndarray, present: np.ndarray, job: np.ndarray) -> np.ndarray:
+            order = np.argsort(job, kind="stable")  # each job's rows a slice: views, no copies
+            obs, present, job = obs[order], present[order], job[order]
+            passes = {key: values(obs, present, names[key]) for key, values in
+                      {id(p.values): p.values for p in policies}.items()}
+            jobs, starts = np.unique(job, return_index=True)
+            ends = [*starts[1:].tolist(), len(job)]
+            q = torch.cat([compose(policies[j].expr, {name: v[start:end] for name, v in
+                                                      passes[id(policies[j].values)].items()})
+                           for j, start, end in zip(jobs.tolist(), starts.tolist(), ends)])
+            actions = np.empty(len(job), dtype=np.int64)
+            actions[order] = greedy_actions(q, present).cpu().numpy()
+            return actions
+        return act
 
 
 def act_out(policy: ComposedPolicy, env, seed: int, frames: bool = False) -> dict:

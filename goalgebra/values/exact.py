@@ -16,6 +16,7 @@ of the tests.
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from functools import lru_cache
 
 import numpy as np
@@ -178,9 +179,10 @@ class ExactValues:
             q = np.where(ends_now, q, np.maximum(q, endless))
         return q.astype(np.float32)
 
-    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None
-                 ) -> dict[str, torch.Tensor]:
-        """Every goal's values (``present`` is not needed: a layout's values are cached)."""
+    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None,
+                 names: Collection[str] | None = None) -> dict[str, torch.Tensor]:
+        """Every goal's values of every value function (``present`` and ``names`` are not
+        needed: a layout's values are cached)."""
         steps, kinds = self.state_steps(obs)
         r = self.rewards
         q_max = self._goal_values(steps, kinds, np.full(NUM_GOALS, r.success))

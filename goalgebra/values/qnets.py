@@ -10,6 +10,7 @@ trained ones.
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from functools import lru_cache
 
 import numpy as np
@@ -85,6 +86,31 @@ class SharedQNetwork(nn.Module):
         x = torch.cat([x, GOAL_ATTRIBUTES.to(x.device)[goals]], dim=1)
         return self.body(x).view(len(rows), self.num_heads, NUM_ACTIONS)
 
+    @torch.no_grad()
+    def values_at(self, obs, rows: torch.Tensor, goals: torch.Tensor, heads: list[int]
+                  ) -> torch.Tensor:
+        """``forward(obs, rows, goals)[:, heads]``, for acting: the first layer by parts (its
+        wall term once per room, its object and goal-kind terms as sums over the few cells
+        that hold one, its goal term from a table) and the last layer for ``heads`` alone.
+        Half the time of ``forward`` a rollout step, by ``benchmarks/bench_env.py``."""
+        wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
+        first, last = self.body[0], self.body[-1]
+        cells = wall[0].numel()
+        w_wall, w_object, w_kind, w_goal = first.weight.split(
+            [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
+        kind = kind.flatten(1)
+        room = torch.addmm(first.bias, wall.flatten(1).float(), w_wall.T)
+        r, c = torch.nonzero(kind >= 0, as_tuple=True)
+        room.index_add_(0, r, w_object.T[c])
+        h = room[rows] + (GOAL_ATTRIBUTES.to(room.device) @ w_goal.T)[goals]
+        r, c = torch.nonzero(kind[rows] == goals[:, None], as_tuple=True)
+        h.index_add_(0, r, w_kind.T[c])
+        h = self.body[1:-1](h)
+        hidden = last.weight.shape[1]
+        weight = last.weight.view(self.num_heads, NUM_ACTIONS, hidden)[heads].flatten(0, 1)
+        bias = last.bias.view(self.num_heads, NUM_ACTIONS)[heads].flatten()
+        return torch.addmm(bias, h, weight.T).view(len(rows), len(heads), NUM_ACTIONS)
+
 
 def build_network(network: str, obs_type: str, obs_shape: tuple[int, ...], num_heads: int,
                   hidden: int) -> nn.Module:
@@ -98,19 +124,24 @@ def build_network(network: str, obs_type: str, obs_shape: tuple[int, ...], num_h
     return SharedQNetwork((2 * obs_shape[0] - 3) ** 2, num_heads, hidden)
 
 
-def goal_q(net: nn.Module, obs: torch.Tensor,
-           present: torch.Tensor | None = None) -> torch.Tensor:
+def goal_q(net: nn.Module, obs: torch.Tensor, present: torch.Tensor | None = None,
+           heads: list[int] | None = None) -> torch.Tensor:
     """``[B, goals, heads, actions]``: for every goal, or, given ``present [B, goals]``, for
     the goals present only (zeros elsewhere): a room holds 2 of the 18 goals with one
-    distractor, and the greedy policy looks at those alone."""
+    distractor, and the greedy policy looks at those alone. ``heads``: these heads only."""
     b = len(obs)
     if present is None:
         rows = torch.arange(b, device=obs.device).repeat_interleave(NUM_GOALS)
         goals = torch.arange(NUM_GOALS, device=obs.device).repeat(b)
-        return net(obs, rows, goals).view(b, NUM_GOALS, net.num_heads, NUM_ACTIONS)
+        q = net(obs, rows, goals).view(b, NUM_GOALS, net.num_heads, NUM_ACTIONS)
+        return q if heads is None else q[:, :, heads]
+    heads = list(range(net.num_heads)) if heads is None else heads
     rows, goals = torch.nonzero(present, as_tuple=True)
-    q = torch.zeros(b, NUM_GOALS, net.num_heads, NUM_ACTIONS, device=obs.device)
-    q[rows, goals] = net(obs, rows, goals)
+    q = torch.zeros(b, NUM_GOALS, len(heads), NUM_ACTIONS, device=obs.device)
+    if hasattr(net, "values_at"):
+        q[rows, goals] = net.values_at(obs, rows, goals, heads)
+    else:
+        q[rows, goals] = net(obs, rows, goals)[:, heads]
     return q
 
 
@@ -122,15 +153,17 @@ class LearnedValues:
         self.learners, self.device = learners, device
 
     @torch.no_grad()
-    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None
-                 ) -> dict[str, torch.Tensor]:
+    def __call__(self, obs: np.ndarray, present: np.ndarray | None = None,
+                 names: Collection[str] | None = None) -> dict[str, torch.Tensor]:
         x = torch.as_tensor(np.asarray(obs), device=self.device)
         mask = None if present is None else torch.as_tensor(np.asarray(present), dtype=torch.bool,
                                                             device=self.device)
         values = {}
         for learner in self.learners:
-            q = goal_q(learner.net, x, mask)
-            values.update({name: q[:, :, i].cpu() for i, name in enumerate(learner.names)})
+            heads = [i for i, name in enumerate(learner.names) if names is None or name in names]
+            if heads:
+                q = goal_q(learner.net, x, mask, heads).cpu()
+                values.update({learner.names[i]: q[:, :, k] for k, i in enumerate(heads)})
         return values
 
 
