@@ -3,6 +3,8 @@ logic (equivalence with the true expression, the paper's "perfect feedback")."""
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from goalgebra.core.algebra import AlgebraError, Expr, equivalent, parse
@@ -34,10 +36,8 @@ def env_rewards(texts: list[str], truth: str | Expr, values: ValueFunctions, roo
     in one batch (``RoomBatch.run_jobs``): one pass of the values a step for all the texts."""
     policies = {}
     for text in dict.fromkeys(texts):
-        try:
+        with contextlib.suppress(AlgebraError):  # an invalid text scores INVALID
             policies[text] = ComposedPolicy(values, parse(text))
-        except AlgebraError:
-            pass
     reward = {text: INVALID for text in texts}
     if policies:
         runs = rooms.run_jobs(joint(list(policies.values())), [truth] * len(policies), episodes,

@@ -89,10 +89,11 @@ class ComposedPolicy:
             passes = {key: values(obs, present, names[key]) for key, values in
                       {id(p.values): p.values for p in policies}.items()}
             jobs, starts = np.unique(job, return_index=True)
-            ends = [*starts[1:].tolist(), len(job)]
+            bounds = zip(jobs.tolist(), starts.tolist(), [*starts[1:].tolist(), len(job)],
+                         strict=True)
             q = torch.cat([compose(policies[j].expr, {name: v[start:end] for name, v in
                                                       passes[id(policies[j].values)].items()})
-                           for j, start, end in zip(jobs.tolist(), starts.tolist(), ends)])
+                           for j, start, end in bounds])
             actions = np.empty(len(job), dtype=np.int64)
             actions[order] = greedy_actions(q, present).cpu().numpy()
             return actions
