@@ -1,23 +1,32 @@
-"""A training step of the control's translator with environment feedback, on minigrid-built
-rooms and on the batched room engine, side by side.
+"""A training step of the control's translator with environment feedback, this tree side by
+side with an older revision (its own rooms and reward path).
 
-    .venv/bin/python benchmarks/bench_control_step.py [--steps 20] [--repeats 3]
+    .venv/bin/python benchmarks/bench_control_step.py [--steps 20] [--repeats 3] \
+        [--compare d53d8fb]
 
 The control's model class (the MiniLM encoder-decoder, whole model fine-tuned, REINFORCE, lr
 1e-5) takes steps on "pick up the red ball" with env rewards: 8 samples, each distinct reading
-scored by 50 rollouts of its composed policy on exact values. The two room kinds alternate
-within each repeat; prints the median step time of each and their ratio.
+scored by 50 rollouts of its composed policy on exact values. Cases: this tree's reward rooms
+(a ``RoomBatch`` with room for every sample of a step: ``finetune`` builds it so), and
+minigrid-built rooms x50 (the batch as it was before the engine); with ``--compare``, the
+older revision's package (in a temporary worktree) with the reward rooms named by
+``--compare-rooms``. Each case runs in its own process, the cases alternating within each
+repeat; prints the median step time of each and the ratios.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
 import torch
-from bench_env import MinigridRooms
 
 from goalgebra.core.algebra import truth_of
 from goalgebra.core.rollout import RoomBatch
@@ -27,6 +36,8 @@ from goalgebra.translators.seq2seq import Seq2SeqConfig
 from goalgebra.values.exact import ExactValues
 
 MISSION = "pick up the red ball"
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
 
 
 def step_times(rooms, steps: int, seed: int) -> list[float]:
@@ -44,24 +55,66 @@ def step_times(rooms, steps: int, seed: int) -> list[float]:
     return times
 
 
+def child(rooms: str, steps: int, seed: int, threads: int) -> None:
+    torch.set_num_threads(threads)
+    if rooms == "minigrid":  # the tree's own reference rooms
+        sys.path.insert(0, os.path.join(os.environ["PYTHONPATH"].split(os.pathsep)[0],
+                                        "benchmarks"))
+        from bench_env import MinigridRooms
+        batch = MinigridRooms(50)
+    else:  # room for every sample of a step, as finetune builds it (older trees use 50)
+        config = FinetuneConfig()
+        batch = RoomBatch(config.rollouts * config.samples_per_step)
+    print(json.dumps(step_times(batch, steps, seed)))
+
+
+def timed(tree: str, rooms: str, args) -> list[float]:
+    command = [sys.executable, os.path.join(HERE, "bench_control_step.py"), "--child", rooms,
+               "--steps", str(args.steps), "--seed", str(args.seed), "--threads",
+               str(args.threads)]
+    env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{HERE}", "HF_HUB_OFFLINE": "1"}
+    out = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--compare", metavar="REV", help="an older revision to time beside")
+    parser.add_argument("--compare-rooms", choices=["minigrid", "batch"], default="minigrid")
+    parser.add_argument("--child", choices=["minigrid", "batch"], help=argparse.SUPPRESS)
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    times: dict[str, list[float]] = {"minigrid rooms x50": [], "RoomBatch x50": []}
-    for repeat in range(args.repeats):
-        times["minigrid rooms x50"] += step_times(MinigridRooms(50), args.steps, repeat)
-        times["RoomBatch x50"] += step_times(RoomBatch(50), args.steps, repeat)
-    print(f"| reward rooms | median step (s), {args.repeats} x {args.steps} steps |")
+    if args.child:
+        return child(args.child, args.steps, args.seed, args.threads)
+    cases = {"this tree, RoomBatch (every sample's rollouts together)": (ROOT, "batch"),
+             "this tree, minigrid rooms x50": (ROOT, "minigrid")}
+    with tempfile.TemporaryDirectory() as scratch:
+        if args.compare:
+            old = os.path.join(scratch, "old")
+            subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", old,
+                            args.compare], check=True, capture_output=True)
+            cases[f"{args.compare}, {args.compare_rooms} rooms"] = (old, args.compare_rooms)
+        try:
+            times: dict[str, list[float]] = {name: [] for name in cases}
+            for repeat in range(args.repeats):
+                for name, (tree, rooms) in cases.items():
+                    args.seed = repeat
+                    times[name] += timed(tree, rooms, args)
+        finally:
+            if args.compare:
+                subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", old],
+                               capture_output=True)
+    print(f"| case | median step (s), {args.repeats} x {args.steps} steps |")
     print("|---|---:|")
     medians = {k: statistics.median(v) for k, v in times.items()}
     for name, median in medians.items():
         print(f"| {name} | {median:.3f} |")
-    print(f"\nminigrid rooms / RoomBatch: "
-          f"{medians['minigrid rooms x50'] / medians['RoomBatch x50']:.2f}x")
+    new = medians["this tree, RoomBatch (every sample's rollouts together)"]
+    for name, median in medians.items():
+        print(f"{name} / this tree's RoomBatch: {median / new:.2f}x")
 
 
 if __name__ == "__main__":

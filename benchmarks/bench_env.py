@@ -25,7 +25,7 @@ import goalgebra  # noqa: F401  (registers the environments)
 from goalgebra.core.algebra import CONJUNCTIONS
 from goalgebra.core.env import PickUpObjEnv
 from goalgebra.core.rollout import RoomBatch, joint, seeded_room
-from goalgebra.translators.feedback import env_reward
+from goalgebra.translators.feedback import env_reward, env_rewards
 from goalgebra.values.compose import ComposedPolicy
 from goalgebra.values.dqn_run import values_of
 from goalgebra.values.exact import ExactValues
@@ -98,12 +98,22 @@ def rollouts(rooms: RoomBatch, values, steps: int, together: bool = False) -> fl
     return total / (time.perf_counter() - start)
 
 
-def reward_ms(rooms: RoomBatch, values, repeats: int = 20) -> float:
+TRUTH = "pickup_red and pickup_ball"
+SAMPLES = [TRUTH, "pickup_red", "pickup_ball", "pickup_red and pickup_key", "pickup_box",
+           "pickup_blue and pickup_ball", "pickup_red or pickup_ball", "not pickup_key"]
+"""Eight distinct readings, as a step of the control samples them for "pick up the red ball"."""
+
+
+def reward_ms(rooms: RoomBatch, values, repeats: int = 20, together: bool = False) -> float:
+    """ms per 50-rollout env reward: of the truth alone, or (``together``) per reading when
+    a step's eight distinct readings are rolled out in one batch (``env_rewards``)."""
     start = time.perf_counter()
     for seed in range(repeats):
-        env_reward("pickup_red and pickup_ball", "pickup_red and pickup_ball", values, rooms,
-                   episodes=50, seed=seed)
-    return (time.perf_counter() - start) / repeats * 1000
+        if together:
+            env_rewards(SAMPLES, TRUTH, values, rooms, episodes=50, seed=seed)
+        else:
+            env_reward(TRUTH, TRUTH, values, rooms, episodes=50, seed=seed)
+    return (time.perf_counter() - start) / repeats * 1000 / (len(SAMPLES) if together else 1)
 
 
 def main() -> None:
@@ -145,6 +155,8 @@ def main() -> None:
             lambda v=v: reward_ms(MinigridRooms(50), v)
         timed[f"50-rollout env reward, {name} values, RoomBatch x50 (ms)"] = \
             lambda v=v: reward_ms(RoomBatch(50), v)
+        timed[f"50-rollout env reward, {name} values, 8 readings together, RoomBatch x400 "
+              "(ms a reading)"] = lambda v=v: reward_ms(RoomBatch(400), v, together=True)
     print(f"| case | median of {args.repeats} | min | max |")
     print("|---|---:|---:|---:|")
     medians = {}
@@ -171,6 +183,10 @@ def main() -> None:
         old = medians[f"50-rollout env reward, {name} values, minigrid rooms x50 (ms)"]
         new = medians[f"50-rollout env reward, {name} values, RoomBatch x50 (ms)"]
         print(f"50-rollout env reward, {name}: minigrid rooms / RoomBatch {old / new:.1f}x")
+        new = medians[f"50-rollout env reward, {name} values, 8 readings together, RoomBatch "
+                      "x400 (ms a reading)"]
+        print(f"50-rollout env reward, {name}: minigrid rooms / 8 readings together "
+              f"{old / new:.1f}x")
 
 
 if __name__ == "__main__":
