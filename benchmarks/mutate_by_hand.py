@@ -31,6 +31,7 @@ T_SOLVED = ["tests/test_finetune.py", "tests/test_phrase.py"]
 T_SERIAL = ["tests/test_records.py"]
 STAGES, SEQUENCES = "goalgebra/values/stages.py", "goalgebra/core/sequences.py"
 ALGEBRA, T_SEQ = "goalgebra/core/algebra.py", ["tests/test_sequences.py"]
+QNETS, T_QNETS = "goalgebra/values/qnets.py", ["tests/test_qnets.py"]
 
 # (name, file, original, mutant, tests)
 MUTANTS = [
@@ -110,8 +111,9 @@ MUTANTS = [
      "moves = (actions == FORWARD) & (ahead[:, 0] != WALL)", T_ROOMS),
     ("rooms: episodes one step longer", ROOMS, "(self.steps[slots] >= self.max_steps)",
      "(self.steps[slots] > self.max_steps)", T_ROOMS),
-    ("rooms: the high word first", ROOMS, "for half in (raw & 0xFFFFFFFF, raw >> 32)]",
-     "for half in (raw >> 32, raw & 0xFFFFFFFF)]", T_ROOMS),
+    ("rooms: the high word first", ROOMS,
+     "yield raw & 0xFFFFFFFF\n                yield raw >> 32",
+     "yield raw >> 32\n                yield raw & 0xFFFFFFFF", T_ROOMS),
     ("rooms: Lemire without rejection", ROOMS, "while m & 0xFFFFFFFF < threshold:",
      "while False:", T_ROOMS),
     ("solved: 95 of 100 -> 50", FINETUNE, "CHECK_EPISODES, SOLVED_SUCCESSES = 100, 95",
@@ -129,7 +131,7 @@ MUTANTS = [
      "torch.where(terminal, reward, reward + config.gamma * v_next)",
      "reward + config.gamma * v_next", T_DQN),
     ("dqn: double DQN selects with the target net", DQN,
-     "best = learner.net(next_view, rows, goals)", "best = learner.target(next_view, rows, goals)",
+     "best = values_without_grad(learner.net,", "best = values_without_grad(learner.target,",
      T_DQN),
     ("dqn: every goal reached pays the task reward", DQN,
      "reward = torch.where(reached[:, None] == goals[:, None], goal_reward, r.rbar_min)",
@@ -181,6 +183,15 @@ MUTANTS = [
      '"first" else', T_SEQ),
     ("stages: 'then' above 'or'", ALGEBRA, "start: disj (THEN disj)*", "start: conj (THEN conj)*",
      T_SEQ),
+    ("jobs: actions not put back in the rows' order", VALUES, "actions[order] = ",
+     "actions[:] = ", ["tests/test_feedback.py"]),
+    ("jobs: a room keeps the job it had before", ROOMS,
+     "running[slot], job_of_slot[slot] = (job, i), job", "running[slot] = (job, i)",
+     ["tests/test_feedback.py"]),
+    ("values_at: objects left out of the first layer", QNETS,
+     "room.index_add_(0, r, w_object.T[c])", "pass", T_QNETS),
+    ("values_at: the first heads, not those asked", QNETS, "[heads].flatten(0, 1)",
+     "[:len(heads)].flatten(0, 1)", T_QNETS),
 ]
 
 

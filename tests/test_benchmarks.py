@@ -34,7 +34,7 @@ def test_the_record_readers_run_on_a_reproduce_folder():
 
 
 def test_the_hand_made_mutants_still_apply():
-    assert "all 65 mutants apply" in script("mutate_by_hand.py", "--check")
+    assert "all 69 mutants apply" in script("mutate_by_hand.py", "--check")
 
 
 @pytest.mark.slow
@@ -46,7 +46,7 @@ def test_the_speed_benchmarks_run(tiny_values, tmp_path):
                                             "--out", str(tmp_path / "t.json"))
     assert "MB" in script("translator_checkpoint_size.py")
     assert "| parse pickup_red |" in script("bench_startup.py", "--repeats", "1")
-    assert "minigrid rooms / RoomBatch" in script("bench_control_step.py", "--steps", "1",
+    assert "minigrid rooms x50 / this tree's RoomBatch" in script("bench_control_step.py", "--steps", "1",
                                                   "--repeats", "1")
     assert "speed-up" in script("bench_workers.py", "--trials", "2", "--tasks", "1",
                                 "--repeats", "1")

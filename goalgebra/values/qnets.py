@@ -138,11 +138,19 @@ def goal_q(net: nn.Module, obs: torch.Tensor, present: torch.Tensor | None = Non
     heads = list(range(net.num_heads)) if heads is None else heads
     rows, goals = torch.nonzero(present, as_tuple=True)
     q = torch.zeros(b, NUM_GOALS, len(heads), NUM_ACTIONS, device=obs.device)
-    if hasattr(net, "values_at"):
-        q[rows, goals] = net.values_at(obs, rows, goals, heads)
-    else:
-        q[rows, goals] = net(obs, rows, goals)[:, heads]
+    q[rows, goals] = values_without_grad(net, obs, rows, goals, heads)
     return q
+
+
+def values_without_grad(net: nn.Module, obs, rows: torch.Tensor, goals: torch.Tensor,
+                        heads: list[int] | None = None) -> torch.Tensor:
+    """``net(obs, rows, goals)[:, heads]`` where no gradient is wanted (acting, TD targets):
+    by ``values_at`` where the network has it."""
+    heads = list(range(net.num_heads)) if heads is None else heads
+    if hasattr(net, "values_at"):
+        return net.values_at(obs, rows, goals, heads)
+    with torch.no_grad():
+        return net(obs, rows, goals)[:, heads]
 
 
 class LearnedValues:
