@@ -47,7 +47,7 @@ from goalgebra.core.env import (
     objects_reachable,
 )
 
-ROOMS = 32  # rooms stepped together when evaluating
+ROOMS = 128  # rooms stepped together when evaluating (learned values: 1.7x faster than 32)
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(observations [B, ...], goals present [B, G]) -> actions [B]."""
 JobPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -356,11 +356,11 @@ class RoomBatch:
     def run_jobs(self, act: JobPolicy, tasks: Sequence[str | Expr], episodes: int,
                  seed: int = 0) -> list[list[Episode]]:
         """Run ``episodes`` episodes of each job j, in rooms of task ``tasks[j]``, every job in
-        the same batch: a room freed by one job's episode takes the next waiting one of any
-        job, so the batch stays full until the last episodes. Episode i of every job is seeded
-        ``episode_seed(seed, i)``: jobs of one task meet the same rooms. ``act`` gets the job of
-        each row."""
-        waiting = ((j, i) for i in range(episodes) for j in range(len(tasks)))
+        the same batch: a room freed by one job's episode takes the next waiting episode, of
+        the same job or the next one, so the batch stays full until the last episodes (and a
+        step holds few jobs). Episode i of every job is seeded ``episode_seed(seed, i)``: jobs
+        of one task meet the same rooms. ``act`` gets the job of each row."""
+        waiting = ((j, i) for j in range(len(tasks)) for i in range(episodes))
         running: dict[int, tuple[int, int]] = {}  # room slot -> (job, episode)
         results: list[list[Episode | None]] = [[None] * episodes for _ in tasks]
         job_of_slot = np.zeros(len(self), dtype=np.int64)

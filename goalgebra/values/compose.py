@@ -84,6 +84,8 @@ class ComposedPolicy:
 
         @torch.no_grad()
         def act(obs: np.ndarray, present: np.ndarray, job: np.ndarray) -> np.ndarray:
+            if (job == job[0]).all():  # one job this step (run_jobs runs them one by one)
+                return policies[int(job[0])](obs, present)
             order = np.argsort(job, kind="stable")  # each job's rows a slice: views, no copies
             obs, present, job = obs[order], present[order], job[order]
             passes = {key: values(obs, present, names[key]) for key, values in
@@ -91,8 +93,9 @@ class ComposedPolicy:
             jobs, starts = np.unique(job, return_index=True)
             bounds = zip(jobs.tolist(), starts.tolist(), [*starts[1:].tolist(), len(job)],
                          strict=True)
-            q = torch.cat([compose(policies[j].expr, {name: v[start:end] for name, v in
-                                                      passes[id(policies[j].values)].items()})
+            q = torch.cat([compose(policies[j].expr,
+                                   {name: passes[id(policies[j].values)][name][start:end]
+                                    for name in policies[j].names})
                            for j, start, end in bounds])
             actions = np.empty(len(job), dtype=np.int64)
             actions[order] = greedy_actions(q, present).cpu().numpy()
