@@ -131,7 +131,7 @@ MUTANTS = [
      "torch.where(terminal, reward, reward + config.gamma * v_next)",
      "reward + config.gamma * v_next", T_DQN),
     ("dqn: double DQN selects with the target net", DQN,
-     "best = values_without_grad(learner.net,", "best = values_without_grad(learner.target,",
+     "best = learner.net(next_view, rows, goals)", "best = learner.target(next_view, rows, goals)",
      T_DQN),
     ("dqn: every goal reached pays the task reward", DQN,
      "reward = torch.where(reached[:, None] == goals[:, None], goal_reward, r.rbar_min)",

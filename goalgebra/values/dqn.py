@@ -39,7 +39,6 @@ from goalgebra.core.env import (
 )
 from goalgebra.core.rollout import RoomBatch
 from goalgebra.options import from_preset, setting, validate
-from goalgebra.values.qnets import values_without_grad
 
 # --- settings ------------------------------------------------------------------------------
 
@@ -219,10 +218,9 @@ def td_targets(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig
     reward = torch.where(terminal, reward, r.step)  # [R, heads]
     with torch.no_grad():
         next_view = learner.net.view(torch.as_tensor(batch["next_obs"], device=dev))
-        q_next = values_without_grad(learner.target, next_view, rows, goals)  # [R, heads, A]
+        q_next = learner.target(next_view, rows, goals)  # [R, heads, A]
         if config.double_dqn:
-            best = values_without_grad(learner.net, next_view, rows, goals).argmax(-1,
-                                                                                   keepdim=True)
+            best = learner.net(next_view, rows, goals).argmax(-1, keepdim=True)
             v_next = q_next.gather(-1, best).squeeze(-1)
         else:
             v_next = q_next.amax(-1)
