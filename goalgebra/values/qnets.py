@@ -91,8 +91,9 @@ class SharedQNetwork(nn.Module):
                   ) -> torch.Tensor:
         """``forward(obs, rows, goals)[:, heads]``, for acting: the first layer by parts (its
         wall term once per room, its object and goal-kind terms as sums over the few cells
-        that hold one, its goal term from a table) and the last layer for ``heads`` alone.
-        Half the time of ``forward`` a rollout step, by ``benchmarks/bench_env.py``."""
+        that hold one, its goal term from a table) and the last layer for ``heads`` alone:
+        1.2x faster than ``forward`` for 128 rooms and every head, 1.3x for a conjunction's 2
+        (2026-12-21, one core)."""
         wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
         first, last = self.body[0], self.body[-1]
         cells = wall[0].numel()
@@ -138,19 +139,9 @@ def goal_q(net: nn.Module, obs: torch.Tensor, present: torch.Tensor | None = Non
     heads = list(range(net.num_heads)) if heads is None else heads
     rows, goals = torch.nonzero(present, as_tuple=True)
     q = torch.zeros(b, NUM_GOALS, len(heads), NUM_ACTIONS, device=obs.device)
-    q[rows, goals] = values_without_grad(net, obs, rows, goals, heads)
+    q[rows, goals] = net.values_at(obs, rows, goals, heads) if hasattr(net, "values_at") \
+        else net(obs, rows, goals)[:, heads]
     return q
-
-
-def values_without_grad(net: nn.Module, obs, rows: torch.Tensor, goals: torch.Tensor,
-                        heads: list[int] | None = None) -> torch.Tensor:
-    """``net(obs, rows, goals)[:, heads]`` where no gradient is wanted (acting, TD targets):
-    by ``values_at`` where the network has it."""
-    heads = list(range(net.num_heads)) if heads is None else heads
-    if hasattr(net, "values_at"):
-        return net.values_at(obs, rows, goals, heads)
-    with torch.no_grad():
-        return net(obs, rows, goals)[:, heads]
 
 
 class LearnedValues:
