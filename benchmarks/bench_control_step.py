@@ -3,6 +3,7 @@ side with an older revision (its own rooms and reward path).
 
     .venv/bin/python benchmarks/bench_control_step.py [--steps 20] [--repeats 3] \
         [--compare d53d8fb]
+    .venv/bin/python benchmarks/bench_control_step.py --profile --steps 5   # where a step goes
 
 The control's model class (the MiniLM encoder-decoder, whole model fine-tuned, REINFORCE, lr
 1e-5) takes steps on "pick up the red ball" with env rewards: 8 samples, each distinct reading
@@ -68,6 +69,18 @@ def child(rooms: str, steps: int, seed: int, threads: int) -> None:
     print(json.dumps(step_times(batch, steps, seed)))
 
 
+def profile(steps: int, seed: int, threads: int) -> None:
+    from torch.profiler import profile as torch_profile
+
+    torch.set_num_threads(threads)
+    config = FinetuneConfig()
+    rooms = RoomBatch(config.rollouts * config.samples_per_step)
+    step_times(rooms, 3, seed)  # warm up
+    with torch_profile() as prof:
+        step_times(rooms, steps, seed)
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
+
+
 def timed(tree: str, rooms: str, args) -> list[float]:
     command = [sys.executable, os.path.join(HERE, "bench_control_step.py"), "--child", rooms,
                "--steps", str(args.steps), "--seed", str(args.seed), "--threads",
@@ -85,10 +98,14 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--compare", metavar="REV", help="an older revision to time beside")
     parser.add_argument("--compare-rooms", choices=["minigrid", "batch"], default="minigrid")
+    parser.add_argument("--profile", action="store_true",
+                        help="profile this tree's steps instead: torch ops by self CPU time")
     parser.add_argument("--child", choices=["minigrid", "batch"], help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         return child(args.child, args.steps, args.seed, args.threads)
+    if args.profile:
+        return profile(args.steps, args.seed, args.threads)
     cases = {"this tree, RoomBatch (every sample's rollouts together)": (ROOT, "batch"),
              "this tree, minigrid rooms x50": (ROOT, "minigrid")}
     with tempfile.TemporaryDirectory() as scratch:
