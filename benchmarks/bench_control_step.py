@@ -97,7 +97,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--compare", metavar="REV", help="an older revision to time beside")
-    parser.add_argument("--compare-rooms", choices=["minigrid", "batch"], default="minigrid")
+    parser.add_argument("--compare-rooms", choices=["minigrid", "batch"], default="minigrid",
+                        help="the older revision's reward rooms (default: minigrid)")
     parser.add_argument("--profile", action="store_true",
                         help="profile this tree's steps instead: torch ops by self CPU time")
     parser.add_argument("--child", choices=["minigrid", "batch"], help=argparse.SUPPRESS)
