@@ -32,6 +32,11 @@ T_SERIAL = ["tests/test_records.py"]
 STAGES, SEQUENCES = "goalgebra/values/stages.py", "goalgebra/core/sequences.py"
 ALGEBRA, T_SEQ = "goalgebra/core/algebra.py", ["tests/test_sequences.py"]
 QNETS, T_QNETS = "goalgebra/values/qnets.py", ["tests/test_qnets.py"]
+REPRODUCE = "goalgebra/experiments/reproduce.py"
+T_REPRODUCE = [f"tests/test_reproduce.py::test_{name}" for name in (
+    "the_presets_hold_the_documented_settings",
+    "the_control_is_pretrained_only_when_some_job_fine_tunes_it",
+    "a_pretraining_longer_than_asked_is_refused_not_relabelled")]
 
 # (name, file, original, mutant, tests)
 MUTANTS = [
@@ -192,6 +197,13 @@ MUTANTS = [
      "room.index_add_(0, r, w_object.T[c])", "pass", T_QNETS),
     ("values_at: the first heads, not those asked", QNETS, "[heads].flatten(0, 1)",
      "[:len(heads)].flatten(0, 1)", T_QNETS),
+    ("reproduce: the control warm-started from MiniLM alone", REPRODUCE,
+     'CONTROL_PRETRAINING if init == "pretrained" else "random"',
+     '"minilm" if init == "pretrained" else "random"', T_REPRODUCE),
+    ("reproduce: the control never pretrained", REPRODUCE,
+     "return bool(config.difficulty_trials) or any(", "return False and any(", T_REPRODUCE),
+    ("reproduce: a longer pretraining taken as asked", REPRODUCE,
+     'if meta["step"] > wanted.steps:', "if False:", T_REPRODUCE),
 ]
 
 

@@ -20,7 +20,7 @@ def test_the_presets_hold_the_documented_settings():
     assert (paper.control_tasks, paper.control_check_every) == (18, 100)
     assert (paper.baseline_trials, paper.baseline_tasks, paper.baseline_max_steps) == \
         (10, 18, 20_000)
-    settings = grid(paper)
+    settings = grid(paper, "out")
     assert len(settings) == 2 * 2 * 2 * 2 + 1  # design x init x feedback x distractors, and
     by_name = {s.name: s for s in settings}  # the whole language's phrase translator
     extended = by_name["extended-pretrained-logic-d1"].config
@@ -31,6 +31,16 @@ def test_the_presets_hold_the_documented_settings():
     control = by_name["control-pretrained-env-d1"].config
     assert control.translator.design == "seq2seq" and control.finetune.check_every == 100
     assert control.finetune.check_episodes == 100 and control.finetune.solved_successes == 95
+    # the faithful control (issue 34): the whole model fine-tuned from the denoising
+    # pretraining kept in the folder, dropout, BabyAI's wording, no batch skipped
+    assert control.translator.pretraining == os.path.join("out", "pretrained", "denoise")
+    assert control.translator.dropout and control.finetune.frozen == "none"
+    assert (control.finetune.on_equal, control.finetune.wording) == ("push", "babyai")
+    assert (control.finetune.lr, control.finetune.update) == (1e-5, "default")
+    assert paper.pretrain_steps == 300
+    random = by_name["control-random-logic-d4"].config
+    assert random.translator.init == "random" and not random.translator.pretraining
+    assert random.finetune.num_distractors == 4 and random.trials == 10
     assert by_name["best-random-logic-d4"].config.finetune.num_distractors == 4
 
 
@@ -40,7 +50,8 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
                              control_check_every=1, inits=("pretrained",),
                              feedbacks=("logic",), values="exact", difficulty_trials=1,
                              difficulty_max_steps=2, baseline_trials=1, baseline_tasks=1,
-                             baseline_max_steps=40, extended_trials=0)
+                             baseline_max_steps=40, extended_trials=0, pretrain_steps=1,
+                             pretrain_sentences=64)
     config = dataclasses.replace(config, trials=1)
     out = str(tmp_path / "out")
     lines = []
@@ -70,6 +81,7 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     again = []
     reproduce(config, out, executor="inline", log=again.append, translator_home=home)
     assert "0 jobs to run: 0 serial, 0 baseline, 0 difficulty" in again
+    assert f"pretraining: reusing the finished denoise run in {out}/pretrained/denoise" in again
 
 
 def test_learned_values_are_trained_only_for_settings_with_trials_left(tmp_path):
@@ -78,7 +90,7 @@ def test_learned_values_are_trained_only_for_settings_with_trials_left(tmp_path)
     config = ReproduceConfig(trials=2, control_trials=0, feedbacks=("env", "logic"),
                              inits=("pretrained",), distractors=(1, 4), difficulty_trials=0,
                              baseline_trials=0, extended_trials=0)
-    settings, out = grid(config), str(tmp_path)
+    settings, out = grid(config, str(tmp_path)), str(tmp_path)
     assert experiments.values_needed(settings, out) == ["d1", "d4"]
     folder = os.path.join(out, "serial", "best-pretrained-env-d1")
     os.makedirs(folder)
@@ -87,7 +99,7 @@ def test_learned_values_are_trained_only_for_settings_with_trials_left(tmp_path)
     storage.append_jsonl(os.path.join(folder, "trials.jsonl"), {"trial": 1, "steps": [5]})
     assert experiments.values_needed(settings, out) == ["d4"]
     exact = dataclasses.replace(config, values="exact")
-    assert experiments.values_needed(grid(exact), str(tmp_path / "none")) == []
+    assert experiments.values_needed(grid(exact, str(tmp_path)), str(tmp_path / "none")) == []
 
 
 @pytest.mark.slow
@@ -154,3 +166,24 @@ def test_the_cost_margin_covers_the_slowest_measured_control_trials():
         cost = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps,
                                               "env", init)
         assert experiments.COST_MARGIN * cost >= slowest, init
+
+
+def test_the_control_is_pretrained_only_when_some_job_fine_tunes_it(tmp_path):
+    none = ReproduceConfig(control_trials=0, difficulty_trials=0)
+    assert not experiments.pretraining_needed(grid(none, str(tmp_path)), none)
+    random_only = dataclasses.replace(none, control_trials=1, inits=("random",))
+    assert not experiments.pretraining_needed(grid(random_only, str(tmp_path)), random_only)
+    for needs in (dataclasses.replace(none, control_trials=1),
+                  dataclasses.replace(none, difficulty_trials=1)):
+        assert experiments.pretraining_needed(grid(needs, str(tmp_path)), needs)
+
+
+def test_a_pretraining_longer_than_asked_is_refused_not_relabelled(tmp_path, monkeypatch):
+    from goalgebra import storage
+    from goalgebra.translators import pretrain
+
+    monkeypatch.setattr(storage, "has_version", lambda folder: True)
+    monkeypatch.setattr(pretrain, "read", lambda folder: (folder, {"step": 300}))
+    with pytest.raises(ValueError, match="pretrained for 300 steps, more than the 100 asked"):
+        experiments.ensure_pretraining(str(tmp_path), ReproduceConfig(pretrain_steps=100),
+                                       lambda line: None)

@@ -221,6 +221,21 @@ def _effects(rows: list[dict]) -> list[str]:
     return lines or ["- Every measured reduction is at or above the paper's."]
 
 
+def _control_words(out: str) -> str:
+    """What this folder's control is, read from a control setting's saved config (a run made
+    before the control was made faithful keeps its own description)."""
+    for name in sorted(os.listdir(os.path.join(out, "serial"))) if \
+            os.path.isdir(os.path.join(out, "serial")) else []:
+        path = os.path.join(out, "serial", name, "config.json")
+        if name.startswith("control-pretrained") and os.path.exists(path):
+            if storage.read_json(path)["translator"].get("pretraining"):
+                return ("the paper's encoder-decoder made faithful (pretrained by BART's "
+                        "denoising, `pretrained/`, the whole model fine-tuned with REINFORCE; "
+                        "random: the same architecture untrained)")
+            break
+    return "the paper's encoder-decoder"
+
+
 def write_report(out: str, settings, figures: dict[str, list[str]], config) -> str:
     """``out/REPORT.md``: the headline table beside the paper's numbers, plain statements
     where a result falls short of the paper's, and the figures."""
@@ -242,7 +257,7 @@ def write_report(out: str, settings, figures: dict[str, list[str]], config) -> s
              "Fewer training steps for task 2 and for the last task than for task 1 (mean over "
              "trials; 95% percentile-bootstrap intervals over trials), beside the paper's "
              "(T5-small, pretrained 86% / 98%, random 6% / 80%). `best` is the pointer "
-             "translator, `control` the paper's encoder-decoder on the paper's protocol"
+             f"translator, `control` {_control_words(out)} on the paper's protocol"
              + (" (shortened in this preset: see metadata.json)" if config.preset == "quick"
                 else "") + ".", "", table, "", "Where the measured result falls short of the "
              "paper's, or an effect it reports does not appear:", "", *_effects(rows), ""]

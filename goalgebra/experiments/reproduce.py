@@ -1,6 +1,8 @@
 """The paper's experiments end to end: ``goalgebra reproduce``.
 
     value functions (train-values, or a finished run found in OUT/values)
+      -> the control's pretraining (BART's denoising on docstrings, or a finished one found in
+         OUT/pretrained/denoise)
       -> the grid: translator {pretrained, random} x feedback {env, logic} x distractors
          {1, 4}, for the best design and the paper-faithful control, tasks learned in series
       -> translation difficulty (each task learned alone, Fig. 4)
@@ -31,6 +33,8 @@ from goalgebra.core.algebra import CONJUNCTIONS, mission_of
 from goalgebra.core.rollout import RoomBatch
 from goalgebra.experiments.baseline import BaselineConfig, todo
 from goalgebra.experiments.baseline import trial_job as baseline_trial
+from goalgebra.experiments.control import ControlConfig
+from goalgebra.experiments.control import arm as control_arm
 from goalgebra.experiments.executor import run_jobs
 from goalgebra.experiments.plots import write_figures
 from goalgebra.experiments.records import SETTING_FILE, add_trial, load_trials
@@ -60,9 +64,14 @@ class ReproduceConfig:
     inits: tuple = setting(("pretrained", "random"), "translator initialisations")
     feedbacks: tuple = setting(("logic", "env"), "feedbacks")
     distractors: tuple = setting((1,), "distractors per room (4 needs its own value functions)")
-    control_tasks: int = setting(5, "tasks in series for the control (18: all)", minimum=1)
+    control_tasks: int = setting(5, "tasks in series for the control (18: all)", minimum=2)
     control_max_steps: int = setting(60, "the control's step cap per task", minimum=1)
     control_check_every: int = setting(20, "the control's steps between checks", minimum=1)
+    # quick: 100 steps (a few minutes) read 3 of the 18 missions before fine-tuning, 300 read 8
+    pretrain_steps: int = setting(100, "the control's pretraining (denoising): optimizer steps",
+                                  minimum=1)
+    pretrain_sentences: int = setting(50_000, "the control's pretraining: corpus sentences at "
+                                              "most", minimum=1)
     values: str = setting("learned", "env feedback on learned value functions (as the paper) "
                                      "or exact ones", choices=("learned", "exact"))
     value_steps: int = setting(300_000, "train-values env steps at most", minimum=1)
@@ -84,7 +93,7 @@ class ReproduceConfig:
 
 PRESETS: dict[str, ReproduceConfig] = {
     "quick": ReproduceConfig(),
-    "paper": ReproduceConfig(preset="paper", trials=10, control_trials=10,
+    "paper": ReproduceConfig(preset="paper", trials=10, control_trials=10, pretrain_steps=300,
                              distractors=(1, 4), control_tasks=18, control_max_steps=300,
                              control_check_every=100, difficulty_trials=10,
                              difficulty_max_steps=300, baseline_trials=10, baseline_tasks=18,
@@ -102,34 +111,56 @@ class Setting:
     values: str  # "exact", or "d{N}": the learned values of N distractors
 
 
-def grid(config: ReproduceConfig) -> list[Setting]:
+# The control's pretraining: of the faithful control study's arms, only denoising made the
+# decoder read the mission (benchmarks/RESULTS.md, "The faithful control").
+CONTROL_PRETRAINING = "denoise"
+
+
+def pretraining_folder(out: str) -> str:
+    """Where a reproduce folder keeps its control's pretrained encoder-decoder."""
+    return os.path.join(out, "pretrained", CONTROL_PRETRAINING)
+
+
+def control_config(config: ReproduceConfig, init: str, feedback: str, distractors: int,
+                   out: str) -> SerialConfig:
+    """The paper-faithful control of one cell (``control.arm``: the whole encoder-decoder
+    fine-tuned with REINFORCE at lr 1e-5, dropout, BabyAI's wording; pretrained: from
+    ``pretraining_folder(out)``), on this preset's protocol."""
+    study = ControlConfig(tasks=config.control_tasks, trials=max(config.control_trials, 1),
+                          check_every=config.control_check_every,
+                          max_steps=config.control_max_steps, num_distractors=distractors,
+                          pretrained=os.path.dirname(pretraining_folder(out)), seed=config.seed)
+    pretraining = CONTROL_PRETRAINING if init == "pretrained" else "random"
+    return control_arm(study, pretraining, "reinforce", feedback)
+
+
+def grid(config: ReproduceConfig, out: str) -> list[Setting]:
     """The grid's settings: the best design and (shortened in ``quick``) the paper's control,
-    for every initialisation, feedback and number of distractors."""
-    out = []
-    control = SERIAL["paper"]
-    control = dataclasses.replace(control, finetune=dataclasses.replace(
-        control.finetune, max_steps=config.control_max_steps,
-        check_every=config.control_check_every), tasks=config.control_tasks)
-    for design, base, trials in (("best", SERIAL["best"], config.trials),
-                                 ("control", control, config.control_trials)):
+    for every initialisation, feedback and number of distractors, in the folder ``out``."""
+    settings = []
+    for design, trials in (("best", config.trials), ("control", config.control_trials)):
         if trials == 0:
             continue
         for d in config.distractors:
             for feedback in config.feedbacks:
                 for init in config.inits:
-                    serial = dataclasses.replace(
-                        base, trials=trials, seed=config.seed,
-                        translator=dataclasses.replace(base.translator, init=init),
-                        finetune=dataclasses.replace(base.finetune, feedback=feedback,
-                                                     num_distractors=d))
+                    if design == "control":
+                        serial = control_config(config, init, feedback, d, out)
+                    else:
+                        base = SERIAL["best"]
+                        serial = dataclasses.replace(
+                            base, trials=trials, seed=config.seed,
+                            translator=dataclasses.replace(base.translator, init=init),
+                            finetune=dataclasses.replace(base.finetune, feedback=feedback,
+                                                         num_distractors=d))
                     values = "exact" if feedback == "logic" or config.values == "exact" \
                         else f"d{d}"
-                    out.append(Setting(f"{design}-{init}-{feedback}-d{d}", design, serial,
-                                       values))
+                    settings.append(Setting(f"{design}-{init}-{feedback}-d{d}", design, serial,
+                                            values))
     if config.extended_trials:
-        out.append(Setting("extended-pretrained-logic-d1", "extended", dataclasses.replace(
+        settings.append(Setting("extended-pretrained-logic-d1", "extended", dataclasses.replace(
             SERIAL["extended"], trials=config.extended_trials, seed=config.seed), "exact"))
-    return out
+    return settings
 
 
 # --- value functions ---------------------------------------------------------------------------
@@ -160,6 +191,40 @@ def ensure_values(out: str, distractors: int, config: ReproduceConfig,
                       max_steps=config.value_steps), folder,
           resume=storage.has_version(folder), progress=False, log=log)
     log(f"values: done in {time.perf_counter() - start:.0f} s")
+    return folder
+
+
+# --- the control's pretraining -------------------------------------------------------------------
+
+
+def pretraining_needed(settings: list[Setting], config: ReproduceConfig) -> bool:
+    """Whether some setting or the translation difficulty fine-tunes the pretrained control."""
+    return bool(config.difficulty_trials) or any(
+        s.config.translator.pretraining for s in settings if s.design == "control")
+
+
+def ensure_pretraining(out: str, config: ReproduceConfig, log: Callable[[str], None]) -> str:
+    """The folder of the control's finished pretraining: reused if finished, resumed if
+    started, else made (``goalgebra pretrain``'s denoise preset, ``config.pretrain_steps``)."""
+    from goalgebra.translators.models import minilm_encoder_decoder
+    from goalgebra.translators.pretrain import make_config, pretrain, read
+
+    folder = pretraining_folder(out)
+    # saved (and a line logged) every 25 steps: a few minutes of one core each
+    wanted = make_config(CONTROL_PRETRAINING, steps=config.pretrain_steps,
+                         sentences=config.pretrain_sentences, checkpoint_every=25)
+    if storage.has_version(folder):
+        meta = read(folder)[1]
+        if meta["step"] > wanted.steps:
+            raise ValueError(f"{folder} is pretrained for {meta['step']:,} steps, more than "
+                             f"the {wanted.steps:,} asked; choose another --out")
+        if meta["step"] == wanted.steps:
+            log(f"pretraining: reusing the finished {CONTROL_PRETRAINING} run in {folder}")
+            return folder
+    log(f"pretraining: {CONTROL_PRETRAINING}, {wanted.steps:,} steps, in {folder}")
+    model, tokenizer = minilm_encoder_decoder(pretrained=True)
+    meta = pretrain(wanted, folder, model, tokenizer, log=log)
+    log(f"pretraining: done in {meta['seconds']:.0f} s")
     return folder
 
 
@@ -196,11 +261,13 @@ def difficulty_job(translator: TranslatorConfig, tune: FinetuneConfig, task: str
             "max_steps": tune.max_steps, "check_every": check_every, "seed": seed}
 
 
-def difficulty_jobs(config: ReproduceConfig) -> list[tuple[str, tuple]]:
-    """(design, job arguments) of every task learned alone, for both designs."""
+def difficulty_jobs(config: ReproduceConfig, out: str) -> list[tuple[str, tuple]]:
+    """(design, job arguments) of every task learned alone, for both designs ("paper": the
+    pretrained control)."""
     jobs = []
     for design in ("best", "paper"):
-        base = SERIAL[design]
+        base = SERIAL["best"] if design == "best" else \
+            control_config(config, "pretrained", "logic", 1, out)
         check = base.finetune.check_every if design == "best" else config.control_check_every
         tune = dataclasses.replace(base.finetune, feedback="logic", solved_by="equivalence",
                                    check_episodes=0, max_steps=config.difficulty_max_steps)
@@ -285,9 +352,11 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
     with storage.locked(out), ExitStack() as locks:
         meta = metadata(config)  # once: its "started" is this run's start
         storage.write_json(os.path.join(out, "metadata.json"), meta)
-        settings = grid(config)
+        settings = grid(config, out)
         values = {name: ensure_values(out, int(name[1:]), config, log)
                   for name in values_needed(settings, out)}
+        if pretraining_needed(settings, config):
+            ensure_pretraining(out, config, log)
         values["exact"] = "exact"
         jobs = _grid_jobs(settings, values, out, locks, log is print) \
             + _difficulty_jobs(config, out) + _baseline_jobs(config, out, locks, log is print)
@@ -326,7 +395,7 @@ def write_outputs(out: str) -> str:
     path = os.path.join(out, "metadata.json")
     config = from_dict(ReproduceConfig, storage.read_json(path).get("preset"),
                        f"{path}'s preset")
-    return write_report(out, grid(config), write_figures(out), config)
+    return write_report(out, grid(config, out), write_figures(out), config)
 
 
 @dataclass
@@ -381,7 +450,7 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
         return []
     path = os.path.join(out, "difficulty.jsonl")
     wanted = {(design, args[2], args[3]): (args[1].max_steps, args[4], args[5])
-              for design, args in difficulty_jobs(config)}
+              for design, args in difficulty_jobs(config, out)}
     done = set()
     for r in storage.read_jsonl(path):  # refuse to mix runs of other settings (as serial's)
         key = (r["design"], r["task"], r["trial"])
@@ -392,7 +461,7 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
                              f"{r['check_every']}); choose another --out")
         done.add(key)
     jobs = []
-    for design, args in difficulty_jobs(config):
+    for design, args in difficulty_jobs(config, out):
         if (design, args[2], args[3]) in done:
             continue
 
