@@ -108,13 +108,20 @@ def test_difficulty_runs_of_other_settings_are_refused_not_mixed(tmp_path):
     protocol step differs), so a folder holding it is refused; a record that fits is kept."""
     config = dataclasses.replace(PRESETS["paper"], difficulty_trials=1)
     path = tmp_path / "difficulty.jsonl"
+    control = experiments.control_config(config, "pretrained", "logic", 1, str(tmp_path))
+    translator = json.loads(json.dumps(dataclasses.asdict(control.translator)))
     row = {"design": "paper", "task": "pickup_red and pickup_box", "trial": 0, "first_right": 9,
-           "protocol": 100, "max_steps": 300, "check_every": 100}
+           "protocol": 100, "max_steps": 300, "check_every": 100, "translator": translator}
     path.write_text(json.dumps(row) + "\n")
     assert len(experiments._difficulty_jobs(config, str(tmp_path))) == 2 * 18 - 1
-    path.write_text(json.dumps({**row, "check_every": 1, "protocol": 9}) + "\n")
-    with pytest.raises(ValueError, match="holds translation-difficulty runs of other settings"):
-        experiments._difficulty_jobs(config, str(tmp_path))
+    # checked every step; of the control before it was faithful (no translator recorded); of
+    # a control warm-started from MiniLM alone
+    for other in ({**row, "check_every": 1, "protocol": 9},
+                  {k: v for k, v in row.items() if k != "translator"},
+                  {**row, "translator": {**translator, "pretraining": ""}}):
+        path.write_text(json.dumps(other) + "\n")
+        with pytest.raises(ValueError, match="holds translation-difficulty runs of other"):
+            experiments._difficulty_jobs(config, str(tmp_path))
 
 
 def test_time_left_weighs_the_jobs_by_their_estimated_cost(monkeypatch):

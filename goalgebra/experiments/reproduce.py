@@ -19,6 +19,7 @@ trials, hours).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import subprocess
 import time
@@ -258,6 +259,7 @@ def difficulty_job(translator: TranslatorConfig, tune: FinetuneConfig, task: str
         if step < tune.max_steps:
             train_step(tr, optimizer, mission, task, values, tune, rng, gen, rooms)
     return {"task": task, "trial": trial, "first_right": first_right, "protocol": protocol,
+            "translator": _as_record(translator),
             "max_steps": tune.max_steps, "check_every": check_every, "seed": seed}
 
 
@@ -275,6 +277,11 @@ def difficulty_jobs(config: ReproduceConfig, out: str) -> list[tuple[str, tuple]
             for t in range(config.difficulty_trials):
                 jobs.append((design, (base.translator, tune, task, t, check, config.seed)))
     return jobs
+
+
+def _as_record(config: TranslatorConfig) -> dict:
+    """A translator's settings as a JSON record holds them (tuples as lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
 # --- the run ------------------------------------------------------------------------------------
@@ -449,16 +456,19 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
     if not config.difficulty_trials:
         return []
     path = os.path.join(out, "difficulty.jsonl")
-    wanted = {(design, args[2], args[3]): (args[1].max_steps, args[4], args[5])
+    wanted = {(design, args[2], args[3]): (args[1].max_steps, args[4], args[5],
+                                           _as_record(args[0]))
               for design, args in difficulty_jobs(config, out)}
     done = set()
     for r in storage.read_jsonl(path):  # refuse to mix runs of other settings (as serial's)
         key = (r["design"], r["task"], r["trial"])
-        if key in wanted and (r["max_steps"], r["check_every"], r.get("seed", config.seed)) \
-                != wanted[key]:
+        # a record without its translator is of a run before the control was made faithful
+        if key in wanted and (r["max_steps"], r["check_every"], r.get("seed", config.seed),
+                              r.get("translator")) != wanted[key]:
             raise ValueError(f"{path} holds translation-difficulty runs of other settings "
                              f"(at most {r['max_steps']} steps, checked every "
-                             f"{r['check_every']}); choose another --out")
+                             f"{r['check_every']}, or another translator); choose another "
+                             "--out")
         done.add(key)
     jobs = []
     for design, args in difficulty_jobs(config, out):
