@@ -149,25 +149,31 @@ def test_a_job_starts_under_a_time_limit_only_if_its_cost_with_margin_fits():
 
 def test_the_cost_estimates_are_within_2x_of_the_measured_trials():
     """Calibration against RESULTS' runs on this CPU (one trial a core): a baseline trial of
-    18 tasks took 5,528 and 6,056 s; the paper's control on all 18 tasks, 1 distractor, with
-    env feedback 1,022-1,772 s a trial pretrained and 1,300-2,264 s at random init, with
-    logic feedback 766-1,208 s pretrained. Long jobs first and the time left rest on these."""
+    18 tasks took 5,528 and 6,056 s. The faithful control, quick's trials of 2026-12-21 (5
+    tasks capped at 60, nearly every task at the cap): env 137-157 s pretrained, 171-175 s at
+    random init; logic 113-157 s pretrained (240-280 steps), 161-173 s at random init. On the
+    paper's protocol (18 tasks, cap 300) the estimate is a bound: logic trials took 277-1,492 s
+    pretrained (7 trials, few tasks at the cap) and 2,237 s at random init."""
     paper = PRESETS["paper"]
     baseline = paper.baseline_tasks * paper.baseline_max_steps * experiments.BASELINE_STEP_S
     assert 6056 / 2 < baseline < 5528 * 2
 
-    def control(feedback, init):
-        return experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps,
-                                              feedback, init)
-    assert 1772 / 2 < control("env", "pretrained") < 1022 * 2
-    assert 2264 / 2 < control("env", "random") < 1300 * 2
-    assert 1208 / 2 < control("logic", "pretrained") < 766 * 2
+    def control(tasks, steps, feedback, init):
+        return experiments.control_trial_cost(tasks, steps, feedback, init)
+    for feedback, init, fastest, slowest in (("env", "pretrained", 137, 157),
+                                             ("env", "random", 171, 175),
+                                             ("logic", "pretrained", 113, 157),
+                                             ("logic", "random", 161, 173)):
+        assert slowest / 2 < control(5, 60, feedback, init) < fastest * 2, (feedback, init)
+    assert control(18, 300, "logic", "pretrained") >= 1492
+    assert control(18, 300, "logic", "random") >= 2237
 
 
 def test_the_cost_margin_covers_the_slowest_measured_control_trials():
-    """The slowest control trial of each measured kind on this CPU (2026-12-17; env feedback
-    with 4 distractors, pretrained 2,331 s, at random init 4,208 s) must fit in its
-    estimate with margin, or a piece under --time-limit overruns."""
+    """The slowest control trial of each measured kind on this CPU (2026-12-17, the control
+    before it was made faithful; the faithful one not yet run so: env feedback with 4
+    distractors, pretrained 2,331 s, at random init 4,208 s) must fit in its estimate with
+    margin, or a piece under --time-limit overruns."""
     paper = PRESETS["paper"]
     for init, slowest in (("pretrained", 2331), ("random", 4208)):
         cost = experiments.control_trial_cost(paper.control_tasks, paper.control_max_steps,

@@ -65,9 +65,11 @@ class ReproduceConfig:
     inits: tuple = setting(("pretrained", "random"), "translator initialisations")
     feedbacks: tuple = setting(("logic", "env"), "feedbacks")
     distractors: tuple = setting((1,), "distractors per room (4 needs its own value functions)")
-    control_tasks: int = setting(5, "tasks in series for the control (18: all)", minimum=2)
-    control_max_steps: int = setting(60, "the control's step cap per task", minimum=1)
-    control_check_every: int = setting(20, "the control's steps between checks", minimum=1)
+    # quick: 3 tasks, capped at 100 steps, checked every 10 (at 5 x 60 checked every 20, the
+    # faithful control at lr 1e-5 hit the cap in 70-90% of its tasks: nothing to compare)
+    control_tasks: int = setting(3, "tasks in series for the control (18: all)", minimum=2)
+    control_max_steps: int = setting(100, "the control's step cap per task", minimum=1)
+    control_check_every: int = setting(10, "the control's steps between checks", minimum=1)
     # quick: 100 steps (a few minutes) read 3 of the 18 missions before fine-tuning, 300 read 8
     pretrain_steps: int = setting(100, "the control's pretraining (denoising): optimizer steps",
                                   minimum=1)
@@ -297,15 +299,15 @@ def metadata(config: ReproduceConfig) -> dict:
             "git_commit": commit or None, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
 
 
-# Rough seconds a job takes on one core of the 2-core CPU, measured on the paper preset's
-# trials (RESULTS): a baseline training step; a step of the paper's control with env feedback
-# (50 rollouts per distinct sampled expression; at random init its expressions are wrong for
-# longer and roll out ~2x the env steps) and with logic feedback (no rollouts); a task of the
-# best design. They order the jobs (the longest first) and weigh the time-left estimate, whose
-# jobs differ in length by 10,000 times.
+# Rough seconds a job takes on one core of the 2-core CPU, measured (RESULTS): a baseline
+# training step (the paper preset's trials); a step of the faithful control, checks included
+# (quick's trials of 2026-12-21, every task at its cap: the whole 37M-parameter model under
+# AdamW, so feedback and initialisation move it little); a task of the best design. They order
+# the jobs (the longest first) and weigh the time-left estimate, whose jobs differ in length
+# by 10,000 times.
 BASELINE_STEP_S = 0.017
-CONTROL_STEP_S = {("env", "pretrained"): 0.3, ("env", "random"): 0.47,
-                  ("logic", "pretrained"): 0.17, ("logic", "random"): 0.17}
+CONTROL_STEP_S = {("env", "pretrained"): 0.5, ("env", "random"): 0.58,
+                  ("logic", "pretrained"): 0.5, ("logic", "random"): 0.56}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
 # Under a time limit a job starts only while 1.75x its estimated cost fits in the time left:
 # the same setting's control trials vary by up to 1.8x in wall time.
@@ -320,7 +322,7 @@ def fits(elapsed: float, cost: float, time_limit: float | None) -> bool:
 
 def control_trial_cost(tasks: int, max_steps: int, feedback: str, init: str) -> float:
     """Estimated seconds of one trial of the paper's control at its step cap on every task:
-    the worst case, which is also the common one (most tasks end at the cap)."""
+    the worst case (common at random init; a pretrained trial that transfers takes less)."""
     return tasks * max_steps * CONTROL_STEP_S[feedback, init]
 
 
@@ -479,10 +481,8 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
             storage.append_jsonl(path, {"design": design, **result})
             return (f"difficulty {design} '{mission_of(result['task'])}' trial "
                     f"{result['trial']}: right at step {result['first_right']}")
-        # the control stops at its first check that finds it right, most often the first
-        tune, check_every = args[1], args[4]
-        steps = min(tune.max_steps, check_every)
-        cost = steps * CONTROL_STEP_S["logic", args[0].init] if design == "paper" \
+        # the control learns a task alone in tens of steps (quick: right at step 0-60)
+        cost = args[1].max_steps * CONTROL_STEP_S["logic", args[0].init] if design == "paper" \
             else BEST_TASK_S["logic"]
         jobs.append(Job("difficulty", args, cost, filed))
     return jobs
