@@ -71,6 +71,7 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     text = Path(report).read_text()
     assert "| best, pretrained, logic, 1 dist. | 1 | 5.0 | 100% | 86% |" in text
     assert "baseline (no algebra)" in text and "fig3.png" in text and "fig4.png" in text
+    assert "`control` the paper's encoder-decoder made faithful (pretrained by BART's" in text
     for name in ("fig3.png", "fig3.pdf", "fig3.csv", "fig4.png", "fig3f.png"):
         assert os.path.getsize(os.path.join(out, "figures", name)) > 0
     assert len(load_trials(os.path.join(out, "serial", "best-pretrained-logic-d1"))) == 1
