@@ -12,7 +12,7 @@
 Every trial is an independent job (``executor``: both cores by default) appended to
 its setting's folder as it finishes, so an interrupted run resumes where it stopped and never
 counts a trial twice. Two presets: ``quick`` (the README's first command: the paper's effects
-with fewer trials, about 25 minutes on the 2-core CPU) and ``paper`` (everything, 10
+with fewer trials, about 30 minutes on the 2-core CPU) and ``paper`` (everything, 10
 trials, hours).
 """
 
@@ -70,7 +70,8 @@ class ReproduceConfig:
     control_tasks: int = setting(3, "tasks in series for the control (18: all)", minimum=2)
     control_max_steps: int = setting(100, "the control's step cap per task", minimum=1)
     control_check_every: int = setting(10, "the control's steps between checks", minimum=1)
-    # quick: 100 steps (a few minutes) read 3 of the 18 missions before fine-tuning, 300 read 8
+    # quick: 100 steps, 5 minutes on both cores (what a few hundred steps read before
+    # fine-tuning moves with rounding alone: 0-8 of the 18 missions, RESULTS)
     pretrain_steps: int = setting(100, "the control's pretraining (denoising): optimizer steps",
                                   minimum=1)
     pretrain_sentences: int = setting(50_000, "the control's pretraining: corpus sentences at "
