@@ -43,12 +43,13 @@ from goalgebra.experiments.report import write_report
 from goalgebra.experiments.serial import PRESETS as SERIAL
 from goalgebra.experiments.serial import SerialConfig, check_config, trial_job
 from goalgebra.options import from_dict, setting, validate
-from goalgebra.translators import DEFAULT_TRANSLATOR
+from goalgebra.translators import DEFAULT_TRANSLATOR, pretrain
 from goalgebra.translators.finetune import FinetuneConfig, make_optimizer, solved, train_step
 from goalgebra.translators.models import (
     TranslatorConfig,
     build_translator,
     load_translator,
+    minilm_encoder_decoder,
     save_translator,
 )
 from goalgebra.values.dqn import make_config
@@ -210,15 +211,12 @@ def pretraining_needed(settings: list[Setting], config: ReproduceConfig) -> bool
 def ensure_pretraining(out: str, config: ReproduceConfig, log: Callable[[str], None]) -> str:
     """The folder of the control's finished pretraining: reused if finished, resumed if
     started, else made (``goalgebra pretrain``'s denoise preset, ``config.pretrain_steps``)."""
-    from goalgebra.translators.models import minilm_encoder_decoder
-    from goalgebra.translators.pretrain import make_config, pretrain, read
-
     folder = pretraining_folder(out)
     # saved (and a line logged) every 25 steps: a few minutes of one core each
-    wanted = make_config(CONTROL_PRETRAINING, steps=config.pretrain_steps,
-                         sentences=config.pretrain_sentences, checkpoint_every=25)
+    wanted = pretrain.make_config(CONTROL_PRETRAINING, steps=config.pretrain_steps,
+                                  sentences=config.pretrain_sentences, checkpoint_every=25)
     if storage.has_version(folder):
-        meta = read(folder)[1]
+        meta = pretrain.read(folder)[1]
         if meta["step"] > wanted.steps:
             raise ValueError(f"{folder} is pretrained for {meta['step']:,} steps, more than "
                              f"the {wanted.steps:,} asked; choose another --out")
@@ -227,7 +225,7 @@ def ensure_pretraining(out: str, config: ReproduceConfig, log: Callable[[str], N
             return folder
     log(f"pretraining: {CONTROL_PRETRAINING}, {wanted.steps:,} steps, in {folder}")
     model, tokenizer = minilm_encoder_decoder(pretrained=True)
-    meta = pretrain(wanted, folder, model, tokenizer, log=log)
+    meta = pretrain.pretrain(wanted, folder, model, tokenizer, log=log)
     log(f"pretraining: done in {meta['seconds']:.0f} s")
     return folder
 
