@@ -208,6 +208,19 @@ def pretraining_needed(settings: list[Setting], config: ReproduceConfig) -> bool
         s.config.translator.pretraining for s in settings if s.design == "control")
 
 
+def pretraining_steps_done(out: str, config: ReproduceConfig) -> int:
+    """The steps the control's pretraining in ``out`` has taken (0: none); a folder pretrained
+    longer than ``config.pretrain_steps`` is refused, not relabelled."""
+    folder = pretraining_folder(out)
+    if not storage.has_version(folder):
+        return 0
+    step = pretrain.read(folder)[1]["step"]
+    if step > config.pretrain_steps:
+        raise ValueError(f"{folder} is pretrained for {step:,} steps, more than the "
+                         f"{config.pretrain_steps:,} asked; choose another --out")
+    return step
+
+
 def ensure_pretraining(out: str, config: ReproduceConfig, log: Callable[[str], None]) -> str:
     """The folder of the control's finished pretraining: reused if finished, resumed if
     started, else made (``goalgebra pretrain``'s denoise preset, ``config.pretrain_steps``)."""
@@ -215,14 +228,9 @@ def ensure_pretraining(out: str, config: ReproduceConfig, log: Callable[[str], N
     # saved (and a line logged) every 25 steps: a few minutes of one core each
     wanted = pretrain.make_config(CONTROL_PRETRAINING, steps=config.pretrain_steps,
                                   sentences=config.pretrain_sentences, checkpoint_every=25)
-    if storage.has_version(folder):
-        meta = pretrain.read(folder)[1]
-        if meta["step"] > wanted.steps:
-            raise ValueError(f"{folder} is pretrained for {meta['step']:,} steps, more than "
-                             f"the {wanted.steps:,} asked; choose another --out")
-        if meta["step"] == wanted.steps:
-            log(f"pretraining: reusing the finished {CONTROL_PRETRAINING} run in {folder}")
-            return folder
+    if pretraining_steps_done(out, config) == wanted.steps:
+        log(f"pretraining: reusing the finished {CONTROL_PRETRAINING} run in {folder}")
+        return folder
     log(f"pretraining: {CONTROL_PRETRAINING}, {wanted.steps:,} steps, in {folder}")
     model, tokenizer = minilm_encoder_decoder(pretrained=True)
     meta = pretrain.pretrain(wanted, folder, model, tokenizer, log=log)
@@ -308,6 +316,9 @@ BASELINE_STEP_S = 0.017
 CONTROL_STEP_S = {("env", "pretrained"): 0.5, ("env", "random"): 0.58,
                   ("logic", "pretrained"): 0.5, ("logic", "random"): 0.56}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
+# A step of the control's pretraining (2026-12-21: 100 steps in 295 s on both cores, 300 in
+# 30.6 min on one beside another job).
+PRETRAIN_STEP_S = 4.0
 # Under a time limit a job starts only while 1.75x its estimated cost fits in the time left:
 # the same setting's control trials vary by up to 1.8x in wall time.
 COST_MARGIN = 1.75
@@ -363,10 +374,18 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         settings = grid(config, out)
         values = {name: ensure_values(out, int(name[1:]), config, log)
                   for name in values_needed(settings, out)}
-        if pretraining_needed(settings, config):
+        # the pretraining is made only where it fits the time limit, as a job would be;
+        # else the jobs that fine-tune it wait for the next call
+        pretrained = not pretraining_needed(settings, config) or fits(
+            time.perf_counter() - start, PRETRAIN_STEP_S * (
+                config.pretrain_steps - pretraining_steps_done(out, config)), time_limit)
+        if pretrained and pretraining_needed(settings, config):
             ensure_pretraining(out, config, log)
+        elif not pretrained:
+            log("time limit: the control's pretraining not started (about "
+                f"{spoken(PRETRAIN_STEP_S * config.pretrain_steps)}); nor the jobs that use it")
         values["exact"] = "exact"
-        jobs = _grid_jobs(settings, values, out, locks, log is print) \
+        jobs = _grid_jobs(settings, values, out, locks, log is print, pretrained) \
             + _difficulty_jobs(config, out) + _baseline_jobs(config, out, locks, log is print)
         jobs.sort(key=lambda job: job.cost, reverse=True)  # the longest first: no idle tail
         log(f"{len(jobs)} jobs to run: " + ", ".join(
@@ -376,7 +395,8 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         left_out: list[Job] = []
 
         def admit(k: int) -> bool:
-            if fits(time.perf_counter() - start, jobs[k].cost, time_limit):
+            if (pretrained or not jobs[k].pretrained) and \
+                    fits(time.perf_counter() - start, jobs[k].cost, time_limit):
                 return True
             left_out.append(jobs[k])
             return False
@@ -414,6 +434,7 @@ class Job:
     args: tuple
     cost: float  # rough seconds on one core (above), to start the longest first
     done: Callable[[dict], str]  # files the result, returns a progress line
+    pretrained: bool = False  # whether it fine-tunes the control's pretraining
 
 
 def run_job(kind: str, args: tuple) -> dict:
@@ -427,12 +448,16 @@ def run_job(kind: str, args: tuple) -> dict:
 
 
 def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack,
-               verbose: bool) -> list[Job]:
+               verbose: bool, pretrained: bool) -> list[Job]:
+    """The trials left of every setting; a setting that fine-tunes the control's pretraining
+    is checked against its folder only once that pretraining is made (``pretrained``)."""
     jobs = []
     for s in settings:
         folder = os.path.join(out, "serial", s.name)
         locks.enter_context(storage.locked(folder))
-        check_config(s.config, folder)
+        uses_pretraining = s.design == "control" and bool(s.config.translator.pretraining)
+        if pretrained or not uses_pretraining:
+            check_config(s.config, folder)
         storage.write_json(os.path.join(folder, SETTING_FILE), {"design": s.design})
         done = {r["trial"] for r in load_trials(folder)}
         save_first = s.name.startswith(("best-pretrained-logic", "extended"))  # for follow
@@ -449,7 +474,7 @@ def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack
                 add_trial(folder, record)
                 return f"{name} trial {i}: steps {record['steps']}"
             args = (s.config, i, values[s.values], save, s.name if verbose else None)
-            jobs.append(Job("serial", args, cost, filed))
+            jobs.append(Job("serial", args, cost, filed, uses_pretraining))
     return jobs
 
 
@@ -483,7 +508,8 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
         # the control learns a task alone in tens of steps (quick: right at step 0-60)
         cost = args[1].max_steps * CONTROL_STEP_S["logic", args[0].init] if design == "paper" \
             else BEST_TASK_S["logic"]
-        jobs.append(Job("difficulty", args, cost, filed))
+        jobs.append(Job("difficulty", args, cost, filed,
+                        bool(getattr(args[0], "pretraining", None))))
     return jobs
 
 
