@@ -64,11 +64,46 @@ def reading_record(translator, mission: dict) -> dict:
         text, _ = translator.translate(mission["mission"])
         right = {goal_name(g) for g in goal_indices(parse(text))} == truth
         agreement = translator.confidence(mission["mission"])
+        doubt = untrained_doubt(translator, mission["mission"])
     except (TranslatorError, AlgebraError):
-        text, right, agreement = "", False, 0.0
+        text, right, agreement, doubt = "", False, 0.0, 1.0
     return {"form": mission["form"], "mission": mission["mission"], "truth": mission["truth"],
             "reading": text, "reading_right": right, "agreement": round(agreement, 4),
-            "outcome": result, "refusal": said if result == "refused" else ""}
+            "untrained_doubt": round(doubt, 6), "outcome": result,
+            "refusal": said if result == "refused" else ""}
+
+
+def untrained_doubt(translator, mission: str) -> float:
+    """The largest ``doubts`` of a word no training mission held (0: none, or a translator that
+    does not keep its trained words)."""
+    trained = getattr(translator, "trained_words", None)
+    if trained is None:
+        return 0.0
+    ids = translator.context(mission).tolist()
+    doubts = translator.doubts(mission)
+    return max((d for i, d in zip(ids, doubts, strict=True) if i not in trained), default=0.0)
+
+
+def calibrate_untrained(records: list[dict], templates: list[int], min_confidence: float,
+                        wrong_cap: float = 0.005) -> tuple[float, list[dict]]:
+    """The phrase translator's ``untrained_doubt`` as calibrated: with the agreement rule at
+    ``min_confidence``, the largest threshold at which at most ``wrong_cap`` of the calibration
+    half is read wrongly and acted on (a mission refused when its untrained doubt is at least
+    the threshold); both halves at it."""
+    def acted(half: list[dict], d: float) -> dict:
+        on = [r for r in half if r["reading"] and r["agreement"] >= min_confidence
+              and r["untrained_doubt"] < d]
+        return {"missions": len(half),
+                "right": round(sum(r["reading_right"] for r in on) / len(half), 4),
+                "wrong_acted_on": round(sum(not r["reading_right"] for r in on) / len(half), 4)}
+    halves = {"calibrate": [r for r, k in zip(records, templates, strict=True) if k % 2 == 0],
+              "test": [r for r, k in zip(records, templates, strict=True) if k % 2 == 1]}
+    candidates = sorted({r["untrained_doubt"] for r in halves["calibrate"]} | {1e-6, 1.01},
+                        reverse=True)
+    threshold = next(d for d in candidates
+                     if acted(halves["calibrate"], d)["wrong_acted_on"] <= wrong_cap)
+    return threshold, [{"half": h, "threshold": threshold, **acted(rs, threshold)}
+                       for h, rs in halves.items()]
 
 
 def calibration(records: list[dict], templates: list[int], wrong_cap: float = 0.005
@@ -132,6 +167,15 @@ def main() -> None:
         print(f"  calibrated threshold {threshold:.3f}: " + "; ".join(
             f"{row['half']} right {row['right']:.3f}, wrong acted on {row['wrong_acted_on']:.3f}"
             for row in split))
+        if getattr(translator, "trained_words", None) is not None:
+            doubt, split = calibrate_untrained(records, templates, translator.min_confidence)
+            calibrated += [{"translator": folder, "table": "untrained doubt", **{
+                k: row.get(k, "") for k in ("half", "threshold", "missions", "right",
+                                            "wrong_acted_on")}} for row in split]
+            print(f"  untrained doubt calibrated at {doubt:.4f} (agreement >= "
+                  f"{translator.min_confidence}): " + "; ".join(
+                      f"{row['half']} right {row['right']:.3f}, wrong acted on "
+                      f"{row['wrong_acted_on']:.3f}" for row in split))
     os.makedirs(args.out, exist_ok=True)
     for name, table in (("reading.csv", rows), ("by_form.csv", by_form),
                         ("missions.csv", per_mission), ("calibration.csv", calibrated)):

@@ -33,6 +33,11 @@ STAGES, SEQUENCES = "goalgebra/values/stages.py", "goalgebra/core/sequences.py"
 ALGEBRA, T_SEQ = "goalgebra/core/algebra.py", ["tests/test_sequences.py"]
 QNETS, T_QNETS = "goalgebra/values/qnets.py", ["tests/test_qnets.py"]
 REPRODUCE = "goalgebra/experiments/reproduce.py"
+T_PLANS = ["tests/test_cli_smoke.py::test_reproduce_with_every_preset_plans_and_reports"]
+PHRASE = "goalgebra/translators/phrase.py"
+T_PHRASE = ["tests/test_phrase.py::test_a_word_no_training_mission_held_is_trusted_only_where_"
+            "the_reading_cannot_turn_on_it"]
+T_NOTED = ["tests/test_finetune.py::test_the_words_of_a_mission_read_right_at_once_are_noted"]
 T_REPRODUCE = [f"tests/test_reproduce.py::test_{name}" for name in (
     "the_presets_hold_the_documented_settings",
     "the_control_is_pretrained_only_when_some_job_fine_tunes_it",
@@ -203,7 +208,16 @@ MUTANTS = [
     ("reproduce: the control never pretrained", REPRODUCE,
      "return bool(config.difficulty_trials) or any(", "return False and any(", T_REPRODUCE),
     ("reproduce: a longer pretraining taken as asked", REPRODUCE,
-     'if meta["step"] > wanted.steps:', "if False:", T_REPRODUCE),
+     "if step > config.pretrain_steps:", "if False:", T_REPRODUCE),
+    ("reproduce: the pretraining made whatever the time limit", REPRODUCE,
+     "pretrained = not pretraining_needed(settings, config) or fits(",
+     "pretrained = True or fits(", T_PLANS),
+    ("phrase: the words trained on never kept", PHRASE,
+     "self.trained_words.update(self.context(mission).tolist())", "pass", T_PHRASE),
+    ("phrase: the words trained on taken for the untrained", PHRASE,
+     "if i not in self.trained_words]", "if i in self.trained_words]", T_PHRASE),
+    ("finetune: a mission read right at once not noted", FINETUNE,
+     "    translator.note_trained(mission)  # read right", "    # read right", T_NOTED),
 ]
 
 

@@ -163,3 +163,17 @@ def test_dropout_acts_only_while_learning_and_only_where_asked(tokenizer):
         assert not tr.model.training
         greedy = [tr.translate(MISSION)[0] for _ in range(3)]
         assert len(set(greedy)) == 1  # checks and translation see no dropout
+
+
+def test_the_words_of_a_mission_read_right_at_once_are_noted(encoder):
+    """A mission read right at the first check (0 steps) was still checked by its feedback:
+    its words count as trained on (``PhraseTranslator.trained_words``), and no other word."""
+    from goalgebra.translators.phrase import PhraseConfig, PhraseTranslator
+
+    tr = PhraseTranslator(*encoder, PhraseConfig())
+    config = FinetuneConfig(seed=0)
+    result = finetune(tr, make_optimizer(tr, config), "pick up the red ball",
+                      "pickup_red and pickup_ball", ExactValues(), config, log=lambda _: None)
+    assert result["solved"] and result["steps"] == 0
+    assert tr.trained_words == set(tr.tokenizer("pick up the red ball",
+                                                add_special_tokens=False)["input_ids"])

@@ -184,16 +184,18 @@ def test_a_plain_finetune_makes_a_translator_of_the_whole_language(tmp_path):
     assert "solved in" in result.stdout and "not solved" not in result.stdout
     assert json.loads(Path(out, "ckpt-000001", "translator.json").read_text())[
         "config"]["design"] == "phrase"
-    result = cli("translate", "--model", out, "pick up the green key")
+    result = cli("translate", "--model", out, "pick up a green key")
     assert result.returncode == 0, result.stderr
     assert set(result.stdout.split("\t")[0].split(" and ")) == {"pickup_green", "pickup_key"}
+    one_line_error(cli("translate", "--model", out, "pick up the green key"),  # "the": not in
+                   "cannot read 'the' in 'pick up the green key': no mission it was trained on")
     result = cli("follow", "pick up a key that is not blue", "--model", out, "--seed", "1")
     assert result.returncode == 0, result.stderr
     assert "expression: pickup_key and not pickup_blue" in result.stdout
     one_line_error(cli("follow", "pick up a red or blue key", "--model", out),
                    "read 'or' in 'pick up a red or blue key' confidently")  # never trained on
     # a mission in time: cut into stages, each read by the translator, acted on in turn
-    mission = "pick up a box that is not red after you pick up the green key"
+    mission = "pick up a box that is not red after you pick up a green key"
     result = cli("translate", "--model", out, mission)
     assert result.returncode == 0, result.stderr
     from goalgebra.core.sequences import sequence_masks
@@ -203,7 +205,7 @@ def test_a_plain_finetune_makes_a_translator_of_the_whole_language(tmp_path):
     result = cli("follow", mission, "--model", out)
     assert result.returncode == 0, result.stderr
     assert "stages:     2 of 2 done" in result.stdout
-    one_line_error(cli("follow", "pick up the green key, then a red or blue key", "--model",
+    one_line_error(cli("follow", "pick up a green key, then a red or blue key", "--model",
                        out), "confidently")
 
 

@@ -137,6 +137,7 @@ def test_a_mission_read_without_confidence_is_refused(encoder):
     """Pretrained, untrained: "orange" lies about as near yellow as purple and red, so fewer
     than half the sampled readings agree; "green" is its own word."""
     tr = PhraseTranslator(*encoder, PhraseConfig(min_confidence=0.5))
+    tr.trained_words = None  # the agreement rule alone (untrained words: the next test)
     assert tr.confidence("pick up the orange ball") < 0.5
     with pytest.raises(TranslatorError, match="read 'orange' in 'pick up the orange ball' "
                        "confidently"):
@@ -144,6 +145,31 @@ def test_a_mission_read_without_confidence_is_refused(encoder):
     assert tr.confidence("pick up the green box") > 0.8
     tr.check_readable("pick up the green box")
     assert tr.translate("pick up the violet ball")[0] == "pickup_purple and pickup_ball"
+
+
+def test_a_word_no_training_mission_held_is_trusted_only_where_the_reading_cannot_turn_on_it(
+        encoder):
+    """Words trained on are kept (``note_trained``); a mission is refused when a word outside
+    them has a role that would change the goal set read, with at least ``untrained_doubt`` of
+    probability. By hand, from the grammar of ``read_roles``: a word after the last noun
+    ("please" at the end) changes nothing in any role (``not`` excludes nothing after it, a
+    ``break`` opens an empty phrase), so its doubt is 0 and the mission is read; the same
+    word first can be ``not`` and exclude the red ball, so it is refused, naming it."""
+    tr = PhraseTranslator(*encoder, PhraseConfig(untrained_doubt=1e-3))
+    assert tr.trained_words == set()
+    for mission in ("pick up the red ball", "pick up a ball that is not red"):
+        tr.note_trained(mission)
+    assert tr.trained_words == set(tr.context("pick up the red ball a that is not").tolist())
+    tr.check_readable("pick up the red ball")
+    tr.check_readable("pick up a blue ball that is not red")  # blue: its own word, p ~ 1
+    assert tr.doubts("pick up the red ball please")[-1] == 0
+    tr.check_readable("pick up the red ball please")
+    assert tr.doubts("please pick up the red ball")[0] > 1e-3
+    with pytest.raises(TranslatorError, match="cannot read 'please' in 'please pick up the "
+                       "red ball': no mission it was trained on held that word"):
+        tr.check_readable("please pick up the red ball")
+    tr.trained_words = None  # a translator saved before words were kept: the check is off
+    tr.check_readable("please pick up the red ball")
 
 
 def test_solved_can_ask_for_a_confident_reading(encoder):
@@ -194,8 +220,10 @@ def test_follow_reads_the_whole_language_and_refuses_what_it_cannot_read(encoder
     from tests.conftest import cli, one_line_error
 
     folder = str(tmp_path / "phrase")
-    save_translator(PhraseTranslator(*encoder, PhraseConfig(min_confidence=0.5)), folder,
-                    history=[])
+    tr = PhraseTranslator(*encoder, PhraseConfig(min_confidence=0.5))
+    tr.note_trained("pick up any ball that is not red")
+    save_translator(tr, folder, history=[])
+    assert load_translator(folder)[0].trained_words == tr.trained_words
     assert load_translator(folder)[0].translate("pick up a red or blue key")[0] == \
         "(pickup_red or pickup_blue) and pickup_key"
     result = cli("follow", "pick up any ball that is not red", "--model", folder,

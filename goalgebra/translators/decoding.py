@@ -271,6 +271,11 @@ class AlgebraDecoder:
         """The expression text of a sequence (the end token dropped)."""
         return " ".join(self.tokens[t] for t in seq if t != self.end)
 
+    def note_trained(self, mission: str) -> None:
+        """Remember that fine-tuning met ``mission``'s words (the phrase translator trusts
+        its embeddings alone for the others only where the reading does not turn on them);
+        nothing here."""
+
     def reading_cost(self, seq: list[int]) -> float:
         """What fine-tuning takes off a sequence's reward for how it reads, beside what it
         reads (the phrase translator's parsimony); none here."""

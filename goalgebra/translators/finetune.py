@@ -130,6 +130,7 @@ def train_step(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, mis
                rng: np.random.Generator, gen: torch.Generator, reward_rooms: RoomBatch) -> bool:
     """Sample, reward, update; returns whether an update was made."""
     mission = babyai_wording(mission, config, rng)
+    translator.note_trained(mission)
     with translator.learning():
         return _update(translator, optimizer, mission, truth, values, config, rng, gen,
                        reward_rooms)
@@ -193,6 +194,7 @@ def finetune(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, missi
     # every distinct sample of a step rolls out together: room for all of them
     reward_rooms = RoomBatch(config.rollouts * config.samples_per_step, num_distractors=distractors)
     checks, updates, ok, step = [], 0, False, 0
+    translator.note_trained(mission)  # read right at the first check, or trained on
     for step in range(config.max_steps + 1):
         if step % config.check_every == 0:
             ok, text, wins = solved(translator, mission, truth, values, rooms, config,

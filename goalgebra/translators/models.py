@@ -139,6 +139,8 @@ def save_translator(translator: AlgebraDecoder, folder: str, history: list[dict]
         raise TranslatorError("a translator loaded for reading only cannot be saved: load it "
                               "with load_translator(folder) to train it")
     meta = {"config": dataclasses.asdict(translator.config), "history": history}
+    if getattr(translator, "trained_words", None) is not None:
+        meta["trained_words"] = sorted(translator.trained_words)
     state = translator.model.state_dict()
     base = _minilm_base(translator.config)
     kept = sorted(k for k, v in state.items()
@@ -200,8 +202,12 @@ def load_translator(folder: str, for_reading: bool = False) -> tuple[AlgebraDeco
     except ValueError as error:
         raise TranslatorError(f"{path}/{META} is corrupt: {error}") from None
     if for_reading and isinstance(config, PhraseConfig):
-        return _phrase_for_reading(config, path, meta), meta
+        translator = _phrase_for_reading(config, path, meta)
+        translator.trained_words = _trained_words(meta, path)
+        return translator, meta
     translator = _rebuild(config, path)
+    if isinstance(config, PhraseConfig):
+        translator.trained_words = _trained_words(meta, path)
     from_minilm = _from_minilm(translator, meta, path)
     try:
         missing, unexpected = load_model(translator.model, os.path.join(path,
@@ -214,6 +220,17 @@ def load_translator(folder: str, for_reading: bool = False) -> tuple[AlgebraDeco
                               f"{storage.first_line(error)}") from None
     _check_finite(translator, path)
     return translator, meta
+
+
+def _trained_words(meta: dict, path: str) -> set[int] | None:
+    """The token ids a phrase translator was trained on; None where it was saved before
+    they were kept (its check of untrained words is then off)."""
+    ids = meta.get("trained_words")
+    if ids is None:
+        return None
+    if not isinstance(ids, list) or not all(type(i) is int and i >= 0 for i in ids):
+        raise TranslatorError(f"{path}/{META} is corrupt: a bad 'trained_words' entry")
+    return set(ids)
 
 
 def _check_finite(translator: AlgebraDecoder, path: str) -> None:

@@ -33,7 +33,12 @@ A mission is refused (``check_readable``) when a word is unknown to the pretrain
 (split into pieces, or its unknown token: "chartreuse") or when fewer than ``min_confidence`` of the
 readings sampled from the role distributions have the goal set of the likeliest one ("pick
 up the orange ball": orange is about as near yellow as red and purple): a reading that rests
-on a guess is not acted on.
+on a guess is not acted on. A word that no training mission held ("except", never in
+``algebra.describe``'s wording) has only its embedding to give it a role, and that prior is
+confident where it is wrong ("except" skipped, p 0.97): a mission is refused too when such a
+word has at least ``untrained_doubt`` probability of a role that changes the goal set read. The
+words trained on are kept with the translator (``trained_words``, token ids; ``None`` for a
+translator saved before they were: then this check is off).
 """
 
 from __future__ import annotations
@@ -70,6 +75,7 @@ NOT, BREAK, SKIP = (ROLES.index(r) for r in ("not", "break", "skip"))
 ROLE_WORDS = {"not": "not", "break": "a"}  # where the operator roles' word vectors start
 SCORE_SCALE = 20.0  # s: a word's own primitive leads skip by 14 logits, "violet"'s by 1.4
 LEXICON_GAIN = 50.0  # G: Adam moves a weight ~lr a step; 0.15 logits a step at lr 3e-3
+UNTRAINED_DOUBT = 0.01  # calibrated on half the free-wording set (benchmarks/RESULTS.md)
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,10 @@ class PhraseConfig:
                                     "word it reads as not: of readings of the same goal set, "
                                     "the one that negates with the fewest words is learned",
                               minimum=0)
+    untrained_doubt: float = setting(UNTRAINED_DOUBT, "phrase: refuse a mission when a word "
+                                     "of it that no training mission held has at least this "
+                                     "probability of a role that changes the goal set read",
+                                     minimum=0)
 
     def __post_init__(self):
         validate(self)
@@ -234,6 +244,11 @@ class PhraseTranslator(AlgebraDecoder):
         self.tokens, self.end = ROLES, -1  # no end token: one role per word
         self.config, self.tokenizer = config, tokenizer
         self.min_confidence = config.min_confidence
+        self.trained_words: set[int] | None = set()
+
+    def note_trained(self, mission: str) -> None:
+        if self.trained_words is not None:
+            self.trained_words.update(self.context(mission).tolist())
 
     def context(self, mission: str) -> torch.Tensor:
         """The mission's subword ids, special tokens left out ``[T]``."""
@@ -277,26 +292,31 @@ class PhraseTranslator(AlgebraDecoder):
         return self.config.not_cost * sum(r == NOT for r in seq)
 
     @torch.no_grad()
-    def unclear_part(self, mission: str) -> str:
-        """The word in doubt: the one whose other roles, each put alone into the likeliest
-        reading, most often change the goal set read, weighted by their probabilities
-        ("orange" in "pick up the orange ball": yellow, red and purple share it); named whole
-        (its subwords joined) and quoted, with the mission."""
+    def doubts(self, mission: str) -> list[float]:
+        """For each subword of the mission, the probability of its other roles that, each put
+        alone into the likeliest reading, change the goal set read."""
         probs = self.role_log_probs(mission).exp()
         greedy = probs.argmax(-1).tolist()
         target = goal_mask(read_roles(greedy))
+        return [sum(float(probs[t, r]) for r in range(len(ROLES))
+                    if r != greedy[t] and probs[t, r] > 0
+                    and goal_mask(read_roles(greedy[:t] + [r] + greedy[t + 1:])) != target)
+                for t in range(len(greedy))]
 
-        def doubt(t: int) -> float:
-            return sum(float(probs[t, r]) for r in range(len(ROLES))
-                       if r != greedy[t] and probs[t, r] > 0
-                       and goal_mask(read_roles(greedy[:t] + [r] + greedy[t + 1:])) != target)
-        t = max(range(len(greedy)), key=doubt)
+    def unclear_part(self, mission: str, among: list[int] | None = None) -> str:
+        """The word in doubt: the one (of the subword positions ``among``; all when None) whose
+        ``doubts`` are largest ("orange" in "pick up the orange ball": yellow, red and purple
+        share it); named whole (its subwords joined) and quoted, with the mission."""
+        doubts = self.doubts(mission)
+        t = max(range(len(doubts)) if among is None else among, key=doubts.__getitem__)
+        return f"{self._word_at(mission, t)[:40]!r} in {mission[:40]!r}"
+
+    def _word_at(self, mission: str, t: int) -> str:
         pieces = self.tokenizer.convert_ids_to_tokens(self.context(mission).tolist())
         start = next(i for i in range(t, -1, -1) if not pieces[i].startswith("##"))
         end = next((i for i in range(t + 1, len(pieces)) if not pieces[i].startswith("##")),
                    len(pieces))
-        word = pieces[start] + "".join(p.removeprefix("##") for p in pieces[start + 1:end])
-        return f"{word[:40]!r} in {mission[:40]!r}"
+        return pieces[start] + "".join(p.removeprefix("##") for p in pieces[start + 1:end])
 
     @torch.no_grad()
     def check_readable(self, mission: str) -> None:
@@ -309,3 +329,12 @@ class PhraseTranslator(AlgebraDecoder):
                 mission_words(mission)):
             raise TranslatorError(f"{mission[:40]!r} is incomplete: it does not say what to "
                                   "pick up")
+        if self.trained_words is None:
+            return
+        untrained = [t for t, i in enumerate(self.context(mission).tolist())
+                     if i not in self.trained_words]
+        doubts = self.doubts(mission)
+        if untrained and max(doubts[t] for t in untrained) >= self.config.untrained_doubt:
+            raise TranslatorError(f"cannot read {self.unclear_part(mission, untrained)}: no "
+                                  "mission it was trained on held that word, and the reading "
+                                  "turns on it")
