@@ -75,7 +75,7 @@ NOT, BREAK, SKIP = (ROLES.index(r) for r in ("not", "break", "skip"))
 ROLE_WORDS = {"not": "not", "break": "a"}  # where the operator roles' word vectors start
 SCORE_SCALE = 20.0  # s: a word's own primitive leads skip by 14 logits, "violet"'s by 1.4
 LEXICON_GAIN = 50.0  # G: Adam moves a weight ~lr a step; 0.15 logits a step at lr 3e-3
-UNTRAINED_DOUBT = 0.01  # calibrated on half the free-wording set (benchmarks/RESULTS.md)
+UNTRAINED_DOUBT = 0.01  # set with the free-wording set in view; its calibration: RESULTS.md
 
 
 @dataclass(frozen=True)
