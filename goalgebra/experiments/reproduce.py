@@ -376,14 +376,15 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
                   for name in values_needed(settings, out)}
         # the pretraining is made only where it fits the time limit, as a job would be;
         # else the jobs that fine-tune it wait for the next call
-        pretrained = not pretraining_needed(settings, config) or fits(
-            time.perf_counter() - start, PRETRAIN_STEP_S * (
-                config.pretrain_steps - pretraining_steps_done(out, config)), time_limit)
-        if pretrained and pretraining_needed(settings, config):
+        needed = pretraining_needed(settings, config)
+        left = PRETRAIN_STEP_S * (config.pretrain_steps - pretraining_steps_done(out, config)) \
+            if needed else 0.0
+        pretrained = not needed or fits(time.perf_counter() - start, left, time_limit)
+        if needed and pretrained:
             ensure_pretraining(out, config, log)
-        elif not pretrained:
-            log("time limit: the control's pretraining not started (about "
-                f"{spoken(PRETRAIN_STEP_S * config.pretrain_steps)}); nor the jobs that use it")
+        elif needed:
+            log(f"time limit: the control's pretraining not started (about {spoken(left)}); "
+                "nor the jobs that use it")
         values["exact"] = "exact"
         jobs = _grid_jobs(settings, values, out, locks, log is print, pretrained) \
             + _difficulty_jobs(config, out) + _baseline_jobs(config, out, locks, log is print)
