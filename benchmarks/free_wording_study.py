@@ -76,12 +76,12 @@ def reading_record(translator, mission: dict) -> dict:
 def untrained_doubt(translator, mission: str) -> float:
     """The largest ``doubts`` of a word no training mission held (0: none, or a translator that
     does not keep its trained words)."""
-    trained = getattr(translator, "trained_words", None)
-    if trained is None:
+    untrained = translator.untrained_positions(mission) \
+        if hasattr(translator, "untrained_positions") else []
+    if not untrained:
         return 0.0
-    ids = translator.context(mission).tolist()
     doubts = translator.doubts(mission)
-    return max((d for i, d in zip(ids, doubts, strict=True) if i not in trained), default=0.0)
+    return max(doubts[t] for t in untrained)
 
 
 def calibrate_untrained(records: list[dict], templates: list[int], min_confidence: float,

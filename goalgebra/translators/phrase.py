@@ -250,6 +250,14 @@ class PhraseTranslator(AlgebraDecoder):
         if self.trained_words is not None:
             self.trained_words.update(self.context(mission).tolist())
 
+    def untrained_positions(self, mission: str) -> list[int]:
+        """The subword positions of the mission that no training mission held (none when the
+        words trained on are not kept)."""
+        if self.trained_words is None:
+            return []
+        return [t for t, i in enumerate(self.context(mission).tolist())
+                if i not in self.trained_words]
+
     def context(self, mission: str) -> torch.Tensor:
         """The mission's subword ids, special tokens left out ``[T]``."""
         ids = self.tokenizer(check_mission(mission), add_special_tokens=False)["input_ids"]
@@ -329,12 +337,9 @@ class PhraseTranslator(AlgebraDecoder):
                 mission_words(mission)):
             raise TranslatorError(f"{mission[:40]!r} is incomplete: it does not say what to "
                                   "pick up")
-        if self.trained_words is None:
-            return
-        untrained = [t for t, i in enumerate(self.context(mission).tolist())
-                     if i not in self.trained_words]
-        doubts = self.doubts(mission)
-        if untrained and max(doubts[t] for t in untrained) >= self.config.untrained_doubt:
+        untrained = self.untrained_positions(mission)
+        if untrained and max(self.doubts(mission)[t] for t in untrained) >= \
+                self.config.untrained_doubt:
             raise TranslatorError(f"cannot read {self.unclear_part(mission, untrained)}: no "
                                   "mission it was trained on held that word, and the reading "
                                   "turns on it")
