@@ -1,5 +1,6 @@
 """The Q-networks' inputs: the egocentric view the default network reads."""
 
+import numpy as np
 import torch
 
 from goalgebra.core.env import PickUpObjEnv
@@ -97,3 +98,38 @@ def test_values_of_the_goals_present_match_every_goals_and_so_do_the_actions():
             expr = as_expr(task)
             assert torch.equal(greedy_actions(compose(expr, some), present),
                                greedy_actions(compose(expr, full), present)), task
+
+
+def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_weights():
+    """values_at (the first layer by parts: from a table of wall terms in rooms walled at their
+    border, from the egocentric view otherwise) equals forward, the dense pass, for every goal
+    present and every head asked: in drawn rooms, in the same rooms given as their view, in
+    rooms with a wall inside, and after the weights change in place (an update)."""
+    from goalgebra.core.algebra import CONJUNCTIONS, VALUE_FUNCTIONS
+    from goalgebra.core.rollout import RoomBatch
+    from goalgebra.values.qnets import SharedQNetwork, egocentric
+
+    torch.manual_seed(1)
+    rooms = RoomBatch(40, num_distractors=4)
+    inner = range(1, rooms.size - 1)
+    net = SharedQNetwork((2 * rooms.size - 3) ** 2, len(VALUE_FUNCTIONS), 32)
+    rng = np.random.default_rng(1)
+    for i in range(40):
+        rooms.reset_room(i, seed=7 + i, task=CONJUNCTIONS[i % 18])
+    rooms.step(np.arange(40), rng.integers(0, 3, size=40))  # agents turned and moved
+    obs = torch.as_tensor(rooms.obs.copy())
+    walled = obs.clone()
+    for i in range(0, 40, 2):  # a wall on an empty inner cell of every other room
+        x, y = next((x, y) for x in inner for y in inner if walled[i, x, y, 0] == 1)
+        walled[i, x, y] = torch.tensor([2, 5, 0])
+    heads = [3, 9, 0]
+    for o in (obs, egocentric(obs), walled):
+        rows, goals = torch.nonzero(torch.as_tensor(rooms.present), as_tuple=True)
+        with torch.no_grad():
+            dense = net(o, rows, goals)[:, heads]
+        torch.testing.assert_close(net.values_at(o, rows, goals, heads), dense)
+    with torch.no_grad():  # as an optimizer step does
+        net.body[0].weight.mul_(-0.5)
+        net.body[0].bias.add_(0.3)
+        dense = net(obs, rows, goals)[:, heads]
+    torch.testing.assert_close(net.values_at(obs, rows, goals, heads), dense)

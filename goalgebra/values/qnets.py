@@ -68,6 +68,7 @@ class SharedQNetwork(nn.Module):
     def __init__(self, view_cells: int, num_heads: int, hidden: int):
         super().__init__()
         self.num_heads = num_heads
+        self._tables: tuple = (None,)  # values_at's, with the weights' key (_acting_tables)
         self.body = nn.Sequential(
             nn.Linear(3 * view_cells + GOAL_ATTRIBUTES.shape[1], hidden), nn.ReLU(),
             nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, num_heads * NUM_ACTIONS))
@@ -89,28 +90,90 @@ class SharedQNetwork(nn.Module):
     @torch.no_grad()
     def values_at(self, obs, rows: torch.Tensor, goals: torch.Tensor, heads: list[int]
                   ) -> torch.Tensor:
-        """``forward(obs, rows, goals)[:, heads]``, for acting: the first layer by parts (its
-        wall term once per room, its object and goal-kind terms as sums over the few cells
-        that hold one, its goal term from a table) and the last layer for ``heads`` alone:
-        1.2x faster than ``forward`` for 128 rooms and every head, 1.3x for a conjunction's 2
-        (2026-12-21, one core)."""
-        wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
+        """``forward(obs, rows, goals)[:, heads]``, for acting: the first layer by parts and
+        the last for ``heads`` alone. In a room walled only at its border (PickUpObj's) the
+        wall term depends on the agent's cell and direction alone and is read from a table,
+        and the object and goal-kind terms are sums over the few cells that hold an object;
+        other rooms (or their ``view``) take the same sums over the egocentric view."""
         first, last = self.body[0], self.body[-1]
-        cells = wall[0].numel()
-        w_wall, w_object, w_kind, w_goal = first.weight.split(
-            [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
-        kind = kind.flatten(1)
-        room = torch.addmm(first.bias, wall.flatten(1).float(), w_wall.T)
-        r, c = torch.nonzero(kind >= 0, as_tuple=True)
-        room.index_add_(0, r, w_object.T[c])
-        h = room[rows] + (GOAL_ATTRIBUTES.to(room.device) @ w_goal.T)[goals]
-        r, c = torch.nonzero(kind[rows] == goals[:, None], as_tuple=True)
-        h.index_add_(0, r, w_kind.T[c])
+        h = None if isinstance(obs, tuple) else self._first_layer_in_walled_rooms(obs, rows, goals)
+        if h is None:
+            wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
+            cells = wall[0].numel()
+            w_wall, w_object, w_kind, w_goal = first.weight.split(
+                [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
+            kind = kind.flatten(1)
+            room = torch.addmm(first.bias, wall.flatten(1).float(), w_wall.T)
+            r, c = torch.nonzero(kind >= 0, as_tuple=True)
+            room.index_add_(0, r, w_object.T[c])
+            h = room[rows] + (GOAL_ATTRIBUTES.to(room.device) @ w_goal.T)[goals]
+            r, c = torch.nonzero(kind[rows] == goals[:, None], as_tuple=True)
+            h.index_add_(0, r, w_kind.T[c])
         h = self.body[1:-1](h)
         hidden = last.weight.shape[1]
         weight = last.weight.view(self.num_heads, NUM_ACTIONS, hidden)[heads].flatten(0, 1)
         bias = last.bias.view(self.num_heads, NUM_ACTIONS)[heads].flatten()
         return torch.addmm(bias, h, weight.T).view(len(rows), len(heads), NUM_ACTIONS)
+
+    def _first_layer_in_walled_rooms(self, obs: torch.Tensor, rows: torch.Tensor,
+                                     goals: torch.Tensor) -> torch.Tensor | None:
+        """The first layer's pre-activations ``[R, hidden]`` from the agent's state and the
+        cells that hold objects, or None when a room has walls other than its border (or an
+        object outside the view): 2-3x faster than by the egocentric view."""
+        b, w, h, _ = obs.shape
+        flat = obs.reshape(b, w * h, 3).long()
+        codes = flat[..., 0]
+        if not torch.equal(codes == OBJECT_TO_IDX["wall"], _border(w, h).to(obs.device)
+                           .expand(b, -1)):
+            return None
+        agent = torch.argmax((codes == AGENT_CODE).int(), dim=1)
+        state = agent * 4 + flat[torch.arange(b, device=obs.device), agent, 2]
+        kind = _KIND_OF_CELL.to(obs.device)[codes, flat[..., 1]]  # [B, cells]
+        position = _view_position(w, h).to(obs.device)[state]  # [B, cells]: where in the view
+        wall_term, w_object, w_kind, goal_term = self._acting_tables(w, h)
+        r, c = torch.nonzero(kind >= 0, as_tuple=True)
+        at = position[r, c]
+        if bool((at < 0).any()):
+            return None
+        # index_select: ~3x faster than indexing with a tensor on a CPU
+        room = wall_term.index_select(0, state).index_add_(0, r, w_object.index_select(0, at))
+        first = room.index_select(0, rows) + goal_term.index_select(0, goals)
+        r, c = torch.nonzero(kind[rows] == goals[:, None], as_tuple=True)
+        return first.index_add_(0, r, w_kind.index_select(0, position[rows[r], c]))
+
+    def _acting_tables(self, w: int, h: int) -> tuple[torch.Tensor, ...]:
+        """The first layer split for ``values_at``: bias plus wall term for each agent state of
+        a border-walled w x h room, the object and goal-kind weights by view cell (rows), the
+        goal term by goal. Kept until the weights change (their version counter moves)."""
+        first = self.body[0]
+        key = (w, h, first.weight.data_ptr(), first.weight._version, first.bias._version)
+        if self._tables[0] != key:
+            cells = (2 * w - 3) ** 2
+            w_wall, w_object, w_kind, w_goal = first.weight.detach().split(
+                [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
+            walls = torch.cat([_border(w, h), torch.tensor([True])])[_view_cells(w, h)]
+            wall_term = torch.addmm(first.bias.detach(), walls.float().to(w_wall.device),
+                                    w_wall.T)
+            self._tables = (key, wall_term, w_object.T.contiguous(), w_kind.T.contiguous(),
+                            GOAL_ATTRIBUTES.to(w_goal.device) @ w_goal.T)
+        return self._tables[1:]
+
+
+@lru_cache(maxsize=8)
+def _border(w: int, h: int) -> torch.Tensor:
+    """Whether each cell (x * h + y) of a w x h room lies on its border, ``bool [w * h]``."""
+    x, y = torch.meshgrid(torch.arange(w), torch.arange(h), indexing="ij")
+    return ((x == 0) | (x == w - 1) | (y == 0) | (y == h - 1)).flatten()
+
+
+@lru_cache(maxsize=8)
+def _view_position(w: int, h: int) -> torch.Tensor:
+    """For each agent state (as ``_view_cells``) and room cell: the cell's place in the
+    egocentric view, -1 where the view does not hold it, ``[w * h * 4, w * h]``."""
+    cells = _view_cells(w, h)
+    position = torch.full((len(cells), w * h + 1), -1, dtype=torch.long)
+    position.scatter_(1, cells, torch.arange(cells.shape[1]).expand_as(cells).contiguous())
+    return position[:, :w * h]
 
 
 def build_network(network: str, obs_type: str, obs_shape: tuple[int, ...], num_heads: int,
