@@ -107,6 +107,7 @@ def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_wei
     rooms with a wall inside, and after the weights change in place (an update)."""
     from goalgebra.core.algebra import CONJUNCTIONS, VALUE_FUNCTIONS
     from goalgebra.core.rollout import RoomBatch
+    from goalgebra.values.dqn import adam
     from goalgebra.values.qnets import SharedQNetwork, egocentric
 
     torch.manual_seed(1)
@@ -128,8 +129,11 @@ def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_wei
         with torch.no_grad():
             dense = net(o, rows, goals)[:, heads]
         torch.testing.assert_close(net.values_at(o, rows, goals, heads), dense)
-    with torch.no_grad():  # as an optimizer step does
-        net.body[0].weight.mul_(-0.5)
-        net.body[0].bias.add_(0.3)
-        dense = net(obs, rows, goals)[:, heads]
-    torch.testing.assert_close(net.values_at(obs, rows, goals, heads), dense)
+    optimizer = adam(net.parameters(), lr=0.1)  # fused: weights change, versions do not
+    for _ in range(2):
+        optimizer.zero_grad()
+        net(obs, rows, goals).square().mean().backward()
+        optimizer.step()
+        with torch.no_grad():
+            dense = net(obs, rows, goals)[:, heads]
+        torch.testing.assert_close(net.values_at(obs, rows, goals, heads), dense)

@@ -19,11 +19,18 @@ import torch
 from safetensors import SafetensorError
 
 from goalgebra import storage
-from goalgebra.core.algebra import CONJUNCTIONS, EXTENDED, NUM_GOALS, PRIMITIVES, VALUE_FUNCTIONS
-from goalgebra.core.rollout import RoomBatch, evaluate, summarize
+from goalgebra.core.algebra import (
+    CONJUNCTIONS,
+    EXTENDED,
+    NUM_GOALS,
+    PRIMITIVES,
+    VALUE_FUNCTIONS,
+    Prim,
+)
+from goalgebra.core.rollout import RoomBatch, evaluate, joint, summarize
 from goalgebra.options import from_dict
 from goalgebra.storage import CheckpointError
-from goalgebra.values.compose import ComposedPolicy, greedy_actions
+from goalgebra.values.compose import ComposedPolicy
 from goalgebra.values.dqn import (
     REPLAY_FIELDS,
     DQNConfig,
@@ -226,7 +233,7 @@ def _load_weights(run: Run, version, with_training_state: bool) -> None:
 # --- the stop rule ----------------------------------------------------------------------------
 
 EVAL_SEED = 10_007  # training-time evaluation rooms; reported results use other seeds
-EVAL_ROOMS = 128  # rooms a stop-rule check steps together
+EVAL_ROOMS = 1024  # rooms a stop-rule check steps together, all its tasks at once
 
 
 def check_seed(env_steps: int) -> int:
@@ -247,31 +254,27 @@ def stop_rule_scores(learner: Learner, config: DQNConfig) -> tuple[float | None,
     negations use MIN. MIN alone ("go to the nearest object") has action gaps too small to
     be a fair test and is not required."""
     values = LearnedValues([learner], config.device)
-    rooms = min(EVAL_ROOMS, config.eval_episodes)  # a task's episodes together
-    batch = RoomBatch(rooms, **{**config.room(),  # the largest rooms trained in
-                                "num_distractors": config.num_distractors
-                                + config.extra_distractors})
-    seed = check_seed(learner.env_steps)
-    scores: dict[str, float] = {}
-    for name in learner.names:
-        if name == "MIN" and len(learner.names) > 1:
-            continue
-
-        def policy(obs, present, name=name):
-            return greedy_actions(values(obs, present)[name], present).numpy()
-
-        task = name if name in PRIMITIVES else ANY_OBJECT
-        episodes = batch.run(policy, task, config.eval_episodes, seed=seed)
-        scores[name] = summarize(episodes)["success"]
-    if set(learner.names) != set(VALUE_FUNCTIONS):
+    # each value function acting alone: its greedy policy is that of the expression naming it
+    alone = [name for name in learner.names if name != "MIN" or len(learner.names) == 1]
+    policies = [ComposedPolicy(values, Prim(name)) for name in alone]
+    tasks = [name if name in PRIMITIVES else ANY_OBJECT for name in alone]
+    composed = set(learner.names) == set(VALUE_FUNCTIONS)
+    if composed:
+        policies += [ComposedPolicy(values, task) for task in CONJUNCTIONS + EXTENDED]
+        tasks += CONJUNCTIONS + EXTENDED
+    batch = RoomBatch(min(EVAL_ROOMS, config.eval_episodes * len(tasks)),
+                      **{**config.room(),  # the largest rooms trained in
+                         "num_distractors": config.num_distractors + config.extra_distractors})
+    # every task's episodes in one batch; episode i of each task in the same room as before
+    results = batch.run_jobs(joint(policies), tasks, config.eval_episodes,
+                             seed=check_seed(learner.env_steps))
+    success = [summarize(episodes)["success"] for episodes in results]
+    scores = dict(zip(alone, success[:len(alone)], strict=True))
+    if not composed:
         return None, scores
-
-    def composed(tasks):
-        return evaluate(lambda t: ComposedPolicy(values, t), tasks, config.eval_episodes,
-                        seed=seed, num_envs=rooms,
-                        **config.room())["mean_success"]
-    scores["extended tasks (mean)"] = composed(EXTENDED)
-    return composed(CONJUNCTIONS), scores
+    conjunctions = success[len(alone):len(alone) + len(CONJUNCTIONS)]
+    scores["extended tasks (mean)"] = float(np.mean(success[len(alone) + len(CONJUNCTIONS):]))
+    return float(np.mean(conjunctions)), scores
 
 
 def _check_stop_rule(run: Run, learner: Learner, eps: float, stats: tuple[float, float],

@@ -68,7 +68,7 @@ class SharedQNetwork(nn.Module):
     def __init__(self, view_cells: int, num_heads: int, hidden: int):
         super().__init__()
         self.num_heads = num_heads
-        self._tables: tuple = (None,)  # values_at's, with the weights' key (_acting_tables)
+        self._tables: tuple = (None,)  # values_at's, with the weights they hold (_acting_tables)
         self.body = nn.Sequential(
             nn.Linear(3 * view_cells + GOAL_ATTRIBUTES.shape[1], hidden), nn.ReLU(),
             nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, num_heads * NUM_ACTIONS))
@@ -144,19 +144,21 @@ class SharedQNetwork(nn.Module):
     def _acting_tables(self, w: int, h: int) -> tuple[torch.Tensor, ...]:
         """The first layer split for ``values_at``: bias plus wall term for each agent state of
         a border-walled w x h room, the object and goal-kind weights by view cell (rows), the
-        goal term by goal. Kept until the weights change (their version counter moves)."""
+        goal term by goal. Kept while the weights equal those they were made from (compared
+        whole: a fused optimizer step changes weights without moving their version counter)."""
         first = self.body[0]
-        key = (w, h, first.weight.data_ptr(), first.weight._version, first.bias._version)
-        if self._tables[0] != key:
+        weight, bias = first.weight.detach(), first.bias.detach()
+        held = self._tables
+        if held[0] != (w, h) or not (torch.equal(held[1], weight) and torch.equal(held[2], bias)):
             cells = (2 * w - 3) ** 2
-            w_wall, w_object, w_kind, w_goal = first.weight.detach().split(
+            w_wall, w_object, w_kind, w_goal = weight.split(
                 [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
             walls = torch.cat([_border(w, h), torch.tensor([True])])[_view_cells(w, h)]
-            wall_term = torch.addmm(first.bias.detach(), walls.float().to(w_wall.device),
-                                    w_wall.T)
-            self._tables = (key, wall_term, w_object.T.contiguous(), w_kind.T.contiguous(),
+            wall_term = torch.addmm(bias, walls.float().to(w_wall.device), w_wall.T)
+            self._tables = ((w, h), weight.clone(), bias.clone(), wall_term,
+                            w_object.T.contiguous(), w_kind.T.contiguous(),
                             GOAL_ATTRIBUTES.to(w_goal.device) @ w_goal.T)
-        return self._tables[1:]
+        return self._tables[3:]
 
 
 @lru_cache(maxsize=8)

@@ -1,0 +1,134 @@
+"""Composed-policy rollouts with learned values as a user runs them (``rollout.evaluate``: the
+18 conjunctions, one task's composed policy each), this tree at several batch sizes side by
+side with an older revision's own path.
+
+    .venv/bin/python benchmarks/bench_evaluate.py --run runs/values-d1-s0 \
+        [--compare 79ed854] [--episodes 200] [--repeats 5] [--rooms 128 512 1024]
+
+79ed854 is the code of 2026-12-18, the day issue 35 measured rollouts at 1.0-1.4x minigrid:
+its rooms were minigrid-built, one task at a time. The older revision reads a copy of the run
+folder whose configs lack the settings added since (``extra_distractors``); its weights are
+the same file. Every case runs in its own process on one core, the cases alternating within
+each repeat, each over new rooms (seeds differ by repeat); prints env steps per second
+(median), the success (the same in every case: the same rooms and policy) and the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+ADDED_SINCE = ("extra_distractors",)  # DQNConfig settings 79ed854 does not know
+
+
+def child(run: str, episodes: int, rooms: int, seed: int) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    try:
+        from goalgebra.core.algebra import CONJUNCTIONS
+        from goalgebra.core.rollout import evaluate
+        from goalgebra.values.compose import ComposedPolicy
+        from goalgebra.values.dqn_run import values_of
+    except ImportError:  # a revision from before the package's modules moved (2026-12-19)
+        from goalgebra.algebra import CONJUNCTIONS
+        from goalgebra.dqn_run import values_of
+        from goalgebra.rollout import evaluate
+        from goalgebra.values import ComposedPolicy
+    values = values_of(run)
+    start = time.perf_counter()
+    report = evaluate(lambda task: ComposedPolicy(values, task), CONJUNCTIONS, episodes,
+                      seed=seed, num_envs=rooms)
+    seconds = time.perf_counter() - start
+    steps = sum(r["mean_steps"] * r["episodes"] for r in report["tasks"].values())
+    print(json.dumps({"steps_per_s": steps / seconds, "success": report["mean_success"]}))
+
+
+def old_run_folder(run: str, scratch: str) -> str:
+    """A copy of ``run`` whose JSON files lack the settings added since the older revision."""
+    copy = os.path.join(scratch, "run")
+    shutil.copytree(run, copy)
+    for path in glob.glob(os.path.join(copy, "**", "*.json"), recursive=True):
+        with open(path) as f:
+            data = json.load(f)
+
+        def strip(x):
+            if isinstance(x, dict):
+                for key in ADDED_SINCE:
+                    x.pop(key, None)
+                for v in x.values():
+                    strip(v)
+        strip(data)
+        with open(path, "w") as f:
+            json.dump(data, f)
+    return copy
+
+
+def timed(tree: str, run: str, episodes: int, rooms: int, seed: int) -> dict:
+    command = [sys.executable, os.path.join(HERE, "bench_evaluate.py"), "--child", "--run", run,
+               "--episodes", str(episodes), "--rooms", str(rooms), "--seed", str(seed)]
+    env = {**os.environ, "PYTHONPATH": tree, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    out = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--run", required=True, help="a train-values folder (1 distractor)")
+    parser.add_argument("--compare", metavar="REV", help="an older revision to time beside")
+    parser.add_argument("--episodes", type=int, default=200, help="episodes a task")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--rooms", type=int, nargs="+", default=[128, 512, 1024],
+                        help="this tree's batch sizes")
+    parser.add_argument("--old-rooms", type=int, default=32, help="the older revision's batch")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        return child(args.run, args.episodes, args.rooms[0], args.seed)
+    cases = {f"this tree, {n} rooms, tasks together": (ROOT, args.run, n) for n in args.rooms}
+    with tempfile.TemporaryDirectory() as scratch:
+        if args.compare:
+            old = os.path.join(scratch, "old")
+            subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", old,
+                            args.compare], check=True, capture_output=True)
+            cases[f"{args.compare}, {args.old_rooms} rooms, one task at a time"] = \
+                (old, old_run_folder(args.run, scratch), args.old_rooms)
+        try:
+            results: dict[str, list[dict]] = {name: [] for name in cases}
+            for repeat in range(args.repeats):
+                for name, (tree, run, rooms) in cases.items():
+                    results[name].append(timed(tree, run, args.episodes, rooms,
+                                               args.seed + repeat))
+        finally:
+            if args.compare:
+                subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", old],
+                               capture_output=True)
+    print(f"| case | env steps/s, median of {args.repeats} | min | max | success |")
+    print("|---|---:|---:|---:|---:|")
+    medians = {}
+    for name, runs in results.items():
+        rates = [r["steps_per_s"] for r in runs]
+        medians[name] = statistics.median(rates)
+        success = statistics.mean(r["success"] for r in runs)
+        print(f"| {name} | {medians[name]:,.0f} | {min(rates):,.0f} | {max(rates):,.0f} | "
+              f"{success:.4f} |")
+    if args.compare:
+        old = medians[next(name for name in cases if name.startswith(args.compare))]
+        for name, rate in medians.items():
+            print(f"{name} / {args.compare}: {rate / old:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
