@@ -45,6 +45,7 @@ def child(run: str, episodes: int, rooms: int, seed: int) -> None:
         from goalgebra.algebra import CONJUNCTIONS
         from goalgebra.dqn_run import values_of
         from goalgebra.rollout import evaluate
+
         from goalgebra.values import ComposedPolicy
     values = values_of(run)
     start = time.perf_counter()
