@@ -47,7 +47,7 @@ from goalgebra.core.env import (
     objects_reachable,
 )
 
-ROOMS = 128  # rooms stepped together when evaluating (learned values: 1.7x faster than 32)
+ROOMS = 1024  # rooms stepped together when evaluating (learned values: 1.5x faster than 128)
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """(observations [B, ...], goals present [B, G]) -> actions [B]."""
 JobPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
