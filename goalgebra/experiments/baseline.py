@@ -320,7 +320,8 @@ def trial(config: BaselineConfig, index: int, folder: str,
     obs_shape = PickUpObjEnv(**room).observation_space.shape
     torch.manual_seed(seed)
     learner, rng = Learner(config, obs_shape), np.random.default_rng(seed)
-    rooms, check_rooms = RoomBatch(config.num_envs, **room), RoomBatch(ROOMS, **room)
+    rooms = RoomBatch(config.num_envs, **room)
+    check_rooms = RoomBatch(min(ROOMS, max(config.check_episodes, config.read_episodes)), **room)
     saved = os.path.join(folder, f"trial-{index}")
     if storage.has_version(saved):
         record = restore(learner, rng, saved)
