@@ -119,7 +119,8 @@ class SharedQNetwork(nn.Module):
                                      goals: torch.Tensor) -> torch.Tensor | None:
         """The first layer's pre-activations ``[R, hidden]`` from the agent's state and the
         cells that hold objects, or None when a room has walls other than its border (or an
-        object outside the view): 2-3x faster than by the egocentric view."""
+        object outside the view): values_at 1.35x faster for 256 rooms than by the view
+        (4.7 vs 6.3 ms, one core, 2026-12-21)."""
         b, w, h, _ = obs.shape
         flat = obs.reshape(b, w * h, 3).long()
         codes = flat[..., 0]
