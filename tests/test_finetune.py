@@ -5,6 +5,7 @@ import torch
 
 from goalgebra.core.algebra import truth_of
 from goalgebra.core.rollout import Episode
+from goalgebra.translators.decoding import TranslatorError
 from goalgebra.translators.finetune import (
     FinetuneConfig,
     finetune,
@@ -177,3 +178,45 @@ def test_the_words_of_a_mission_read_right_at_once_are_noted(encoder):
     assert result["solved"] and result["steps"] == 0
     assert tr.trained_words == set(tr.tokenizer("pick up the red ball",
                                                 add_special_tokens=False)["input_ids"])
+
+
+def tied_tiny_translator(tokenizer) -> Seq2SeqTranslator:
+    from goalgebra.translators.seq2seq import share_embeddings
+
+    model = tiny_bert(tokenizer)
+    share_embeddings(model, tokenizer)  # as the MiniLM encoder-decoder is built: T5's tying
+    return Seq2SeqTranslator(model, tokenizer, Seq2SeqConfig())
+
+
+def test_a_step_gives_tied_embeddings_the_gradient_of_the_dense_lookup(tokenizer):
+    grads = []
+    for sparse_rows in (True, False):
+        tr = tied_tiny_translator(tokenizer)
+        truth = [[tr.tokens.index(t) for t in ("pickup_red", "and", "pickup_ball")]]
+        weight = tr.model.get_input_embeddings().weight
+        if sparse_rows:
+            with tr.learning():  # the lookups' gradients as rows, summed with the head's
+                assert tr.model.get_input_embeddings().sparse
+                tr.log_prob(MISSION, truth)[0].sum().backward()
+            assert not tr.model.get_input_embeddings().sparse  # restored after the step
+        else:  # torch's own dense lookup gradient, outside any training step
+            tr.log_prob(MISSION, truth)[0].sum().backward()
+        assert weight.grad.layout == torch.strided  # what fused AdamW takes
+        grads.append(weight.grad)
+    torch.testing.assert_close(grads[0], grads[1], atol=1e-6, rtol=1e-5)
+    assert grads[0][tokenizer("red")["input_ids"][1]].abs().sum() > 0
+
+
+def test_bf16_steps_run_the_matrix_products_in_bfloat16_and_still_learn(tokenizer):
+    tr = tied_tiny_translator(tokenizer)
+    head = tr.model.get_output_embeddings()
+    for precision, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        with tr.learning(precision):
+            assert head(torch.zeros(1, head.in_features)).dtype == dtype
+    with pytest.raises(TranslatorError, match="precision must be one of"), tr.learning("fp16"):
+        pass
+    config = FinetuneConfig(lr=3e-3, max_steps=150, check_every=10, seed=0, frozen="none",
+                            precision="bf16")
+    result = finetune(tr, make_optimizer(tr, config), MISSION, TRUTH, ExactValues(), config,
+                      log=lambda _: None)
+    assert result["solved"] and result["steps"] < 150, result["steps"]

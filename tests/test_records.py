@@ -70,6 +70,18 @@ def test_a_folder_of_other_trials_is_refused_and_only_the_trial_count_may_grow(t
     assert [r["trial"] for r in load_trials(out)] == [0]
 
 
+def test_a_folder_saved_before_a_setting_was_added_resumes_only_at_its_old_value(tmp_path):
+    out = str(tmp_path)
+    add_trial(out, record(0, [3, 0]))
+    saved = {"finetune": {"lr": 1}, "trials": 2}  # from before "precision" existed: fp32
+    check_setting(out, saved, {"finetune": {"lr": 1, "precision": "fp32"}, "trials": 3})
+    with pytest.raises(ValueError, match="holds trials of another configuration"):
+        check_setting(out, saved, {"finetune": {"lr": 1, "precision": "bf16"}, "trials": 3})
+    with pytest.raises(ValueError, match="holds trials of another configuration"):
+        check_setting(out, {"finetune": {"lr": 1, "precision": "bf16"}},
+                      {"finetune": {"lr": 1, "precision": "fp32"}})
+
+
 def test_a_settings_design_is_read_from_its_file_and_from_old_folder_names(tmp_path):
     grid = tmp_path / "control-random-env-d1"
     grid.mkdir()

@@ -36,6 +36,7 @@ from goalgebra.experiments.records import load_trials
 from goalgebra.experiments.report import transfer_row
 from goalgebra.experiments.serial import SerialConfig, run_serial
 from goalgebra.options import setting, validate
+from goalgebra.translators.decoding import PRECISIONS
 from goalgebra.translators.finetune import CHECK_EPISODES, FinetuneConfig
 from goalgebra.translators.pretrain import OBJECTIVES, read
 from goalgebra.translators.seq2seq import Seq2SeqConfig
@@ -64,6 +65,9 @@ class ControlConfig:
                                       "--no-well-formed: freely, as the paper (invalid: -1)")
     pretrained: str = setting(os.path.join("runs", "pretrained"), "folder holding the "
                               "`goalgebra pretrain` checkpoints span/ and denoise/")
+    precision: str = setting("fp32", "a training step's matrix products: fp32, or bf16 "
+                                     "(autocast; weights and updates stay fp32)",
+                             choices=PRECISIONS)
     seed: int = setting(0, "random seed", minimum=0)
 
     def __post_init__(self):
@@ -88,7 +92,8 @@ def arm(config: ControlConfig, pretraining: str, update: str, feedback: str) -> 
                           entropy_bonus=0.01, check_every=config.check_every,
                           solved_by="rollouts", check_episodes=CHECK_EPISODES,
                           max_steps=config.max_steps, frozen="none", on_equal="push",
-                          wording="babyai", num_distractors=config.num_distractors)
+                          wording="babyai", num_distractors=config.num_distractors,
+                          precision=config.precision)
     return SerialConfig(translator=translator, finetune=tune, trials=config.trials,
                         tasks=config.tasks, seed=config.seed)
 

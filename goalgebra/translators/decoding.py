@@ -32,6 +32,7 @@ GRAMMARS: dict[str, tuple[str, ...]] = {
 }
 MAX_TOKENS = {"conjunctive": 3, "extended": 9}
 FROZEN = ("none", "embeddings", "encoder", "lower")
+PRECISIONS = ("fp32", "bf16")  # of a training step's matrix products (``learning``)
 INITS = ("pretrained", "random")
 MAX_MISSION_CHARS = 500  # MiniLM reads 512 subwords at most
 CONFIDENCE_SAMPLES = 200
@@ -122,6 +123,17 @@ def entropy_of(logp: torch.Tensor) -> torch.Tensor:
     return -(logp.exp() * logp.clamp(min=-1e9)).sum(-1)
 
 
+def _tied_embeddings(model) -> torch.nn.Embedding | None:
+    """The model's input word embeddings where the output head shares their weight (so that
+    every step's gradient of it is dense), else None."""
+    get_output = getattr(model, "get_output_embeddings", None)
+    head = get_output() if get_output else None
+    embeddings = model.get_input_embeddings() if head is not None else None
+    if isinstance(embeddings, torch.nn.Embedding) and head.weight is embeddings.weight:
+        return embeddings
+    return None
+
+
 def _decoder_layers(model) -> list:
     """The decoder's stack of layers (BERT decoders of an EncoderDecoderModel, T5)."""
     decoder = model.get_decoder()
@@ -204,15 +216,32 @@ class AlgebraDecoder:
         return [p for p in self.model.parameters() if p.requires_grad]
 
     @contextlib.contextmanager
-    def learning(self) -> Iterator[None]:
+    def learning(self, precision: str = "fp32") -> Iterator[None]:
         """A training step's context: the model's dropout on where ``dropout`` (as in the
         paper's fine-tuning of T5), else off (the distribution sampled from is then the one
-        updated); off again afterwards, for greedy checks and translation."""
+        updated); off again afterwards, for greedy checks and translation. ``bf16``: the
+        step's matrix products in bfloat16 (autocast; the weights and their update stay
+        float32).
+
+        Word embeddings tied to the LM head get their lookups' gradient as sparse rows: the
+        head's gradient is dense over the vocabulary anyway, and a dense zero-filled
+        [vocab, d] tensor per lookup (three a step in the encoder-decoder) was a fifth of a
+        bf16 step. The sum is the same; AdamW still sees one dense gradient."""
+        if precision not in PRECISIONS:
+            raise TranslatorError(f"precision must be one of {', '.join(PRECISIONS)}, not "
+                                  f"{precision!r}")
+        embeddings = _tied_embeddings(self.model)
         self.model.train(self.dropout)
+        if embeddings is not None:
+            embeddings.sparse = True
         try:
-            yield
+            with torch.autocast(self.device.type, dtype=torch.bfloat16,
+                                enabled=precision == "bf16"):
+                yield
         finally:
             self.model.eval()
+            if embeddings is not None:
+                embeddings.sparse = False
 
     @torch.no_grad()
     def sample(self, mission: str, n: int = 1, temperature: float = 1.0, greedy: bool = False,

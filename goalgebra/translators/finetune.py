@@ -30,7 +30,7 @@ from goalgebra.core.algebra import NUM_GOALS, AlgebraError, Expr, equivalent, pa
 from goalgebra.core.env import DISTRACTORS
 from goalgebra.core.rollout import ROOMS, RoomBatch
 from goalgebra.options import setting, validate
-from goalgebra.translators.decoding import FROZEN, AlgebraDecoder
+from goalgebra.translators.decoding import FROZEN, PRECISIONS, AlgebraDecoder
 from goalgebra.translators.feedback import env_rewards, logic_reward
 from goalgebra.translators.models import (
     TranslatorConfig,
@@ -82,6 +82,9 @@ class FinetuneConfig:
     frozen: str = setting("default", "parameters kept as initialised (default: the design's "
                                      "choice, the encoder; for the paper's update none)",
                           choices=("default",) + FROZEN)
+    precision: str = setting("fp32", "a training step's matrix products: fp32, or bf16 "
+                                     "(autocast; weights and updates stay fp32)",
+                             choices=PRECISIONS)
     seed: int = setting(0, "random seed", minimum=0)
 
     def __post_init__(self):
@@ -131,7 +134,7 @@ def train_step(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, mis
     """Sample, reward, update; returns whether an update was made."""
     mission = babyai_wording(mission, config, rng)
     translator.note_trained(mission)
-    with translator.learning():
+    with translator.learning(config.precision):
         return _update(translator, optimizer, mission, truth, values, config, rng, gen,
                        reward_rooms)
 
