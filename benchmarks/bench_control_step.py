@@ -10,10 +10,11 @@ The control's model class (the MiniLM encoder-decoder, whole model fine-tuned, R
 scored by 50 rollouts of its composed policy on exact values. Cases: this tree's reward rooms
 (a ``RoomBatch`` with room for every sample of a step: ``finetune`` builds it so), and
 minigrid-built rooms x50 (the batch as it was before the engine), each at fp32 and the
-RoomBatch case at bf16 too (``precision``); with ``--compare REV[:ROOMS]``, each older
-revision's package (in a temporary worktree) at fp32 with its reward rooms (``minigrid``, the
-default, or ``batch``). Each case runs in its own process, the cases alternating within each
-repeat; prints the median step time of each and the ratios.
+RoomBatch case at bf16 too (``precision``) and with glibc's default allocator (the command
+keeps freed blocks up to 256 MB: ``cli.keep_freed_memory``); with ``--compare REV[:ROOMS]``,
+each older revision's package (in a temporary worktree) at fp32 with its reward rooms
+(``minigrid``, the default, or ``batch``). Each case runs in its own process, the cases
+alternating within each repeat; prints the median step time of each and the ratios.
 """
 
 from __future__ import annotations
@@ -58,7 +59,11 @@ def step_times(rooms, steps: int, seed: int, precision: str = "fp32") -> list[fl
     return times
 
 
-def child(rooms: str, steps: int, seed: int, threads: int, precision: str) -> None:
+def child(rooms: str, steps: int, seed: int, threads: int, precision: str,
+          allocator: str) -> None:
+    if allocator == "kept":  # as the goalgebra command runs
+        from goalgebra.cli import keep_freed_memory
+        keep_freed_memory()
     torch.set_num_threads(threads)
     if rooms == "minigrid":  # the tree's own reference rooms
         sys.path.insert(0, os.path.join(os.environ["PYTHONPATH"].split(os.pathsep)[0],
@@ -74,6 +79,8 @@ def child(rooms: str, steps: int, seed: int, threads: int, precision: str) -> No
 def profile(steps: int, seed: int, threads: int, precision: str) -> None:
     from torch.profiler import profile as torch_profile
 
+    from goalgebra.cli import keep_freed_memory
+    keep_freed_memory()
     torch.set_num_threads(threads)
     config = FinetuneConfig()
     rooms = RoomBatch(config.rollouts * config.samples_per_step)
@@ -83,10 +90,10 @@ def profile(steps: int, seed: int, threads: int, precision: str) -> None:
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
 
 
-def timed(tree: str, rooms: str, precision: str, args) -> list[float]:
+def timed(tree: str, rooms: str, precision: str, allocator: str, args) -> list[float]:
     command = [sys.executable, os.path.join(HERE, "bench_control_step.py"), "--child", rooms,
                "--steps", str(args.steps), "--seed", str(args.seed), "--threads",
-               str(args.threads), "--precision", precision]
+               str(args.threads), "--precision", precision, "--allocator", allocator]
     env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{HERE}", "HF_HUB_OFFLINE": "1"}
     out = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -106,15 +113,20 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true",
                         help="profile this tree's steps instead: torch ops by self CPU time")
     parser.add_argument("--child", choices=["minigrid", "batch"], help=argparse.SUPPRESS)
+    parser.add_argument("--allocator", choices=["kept", "default"], default="kept",
+                        help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        return child(args.child, args.steps, args.seed, args.threads, args.precision)
+        return child(args.child, args.steps, args.seed, args.threads, args.precision,
+                     args.allocator)
     if args.profile:
         return profile(args.steps, args.seed, args.threads, args.precision)
     base = "this tree, RoomBatch (every sample's rollouts together), fp32"
-    cases = {base: (ROOT, "batch", "fp32"),
-             "this tree, RoomBatch, bf16": (ROOT, "batch", "bf16"),
-             "this tree, minigrid rooms x50, fp32": (ROOT, "minigrid", "fp32")}
+    cases = {base: (ROOT, "batch", "fp32", "kept"),
+             "this tree, RoomBatch, bf16": (ROOT, "batch", "bf16", "kept"),
+             "this tree, RoomBatch, fp32, glibc's default allocator": (ROOT, "batch", "fp32",
+                                                                       "default"),
+             "this tree, minigrid rooms x50, fp32": (ROOT, "minigrid", "fp32", "kept")}
     olds = []
     with tempfile.TemporaryDirectory() as scratch:
         try:
@@ -125,12 +137,12 @@ def main() -> None:
                                check=True, capture_output=True)
                 olds.append(old)
                 cases[f"{rev}, {rooms or 'minigrid'} rooms, fp32"] = (old, rooms or "minigrid",
-                                                                      "fp32")
+                                                                      "fp32", "default")
             times: dict[str, list[float]] = {name: [] for name in cases}
             for repeat in range(args.repeats):
-                for name, (tree, rooms, precision) in cases.items():
+                for name, (tree, rooms, precision, allocator) in cases.items():
                     args.seed = repeat
-                    times[name] += timed(tree, rooms, precision, args)
+                    times[name] += timed(tree, rooms, precision, allocator, args)
         finally:
             for old in olds:
                 subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", old],

@@ -38,6 +38,10 @@ PHRASE = "goalgebra/translators/phrase.py"
 T_PHRASE = ["tests/test_phrase.py::test_a_word_no_training_mission_held_is_trusted_only_where_"
             "the_reading_cannot_turn_on_it"]
 T_NOTED = ["tests/test_finetune.py::test_the_words_of_a_mission_read_right_at_once_are_noted"]
+DECODING = "goalgebra/translators/decoding.py"
+T_STEP = ["tests/test_finetune.py::test_a_step_gives_tied_embeddings_the_gradient_of_the_dense_"
+          "lookup", "tests/test_finetune.py::test_bf16_steps_run_the_matrix_products_in_bfloat16_"
+          "and_still_learn"]
 T_REPRODUCE = [f"tests/test_reproduce.py::test_{name}" for name in (
     "the_presets_hold_the_documented_settings",
     "the_control_is_pretrained_only_when_some_job_fine_tunes_it",
@@ -226,6 +230,19 @@ MUTANTS = [
      "if i not in self.trained_words]", "if i in self.trained_words]", T_PHRASE),
     ("finetune: a mission read right at once not noted", FINETUNE,
      "    translator.note_trained(mission)  # read right", "    # read right", T_NOTED),
+    ("a learning step: tied embeddings' lookups left dense", DECODING,
+     "            embeddings.sparse = True\n", "            embeddings.sparse = False\n",
+     T_STEP),
+    ("a learning step: bf16 asked, fp32 run", DECODING,
+     'enabled=precision == "bf16"', 'enabled=precision == "fp16"', T_STEP),
+    ("pretraining: bf16 asked, fp32 run", "goalgebra/translators/pretrain.py",
+     'enabled=config.precision == "bf16"', "enabled=False",
+     ["tests/test_pretrain.py::test_bf16_pretraining_runs_its_matrix_products_in_bfloat16"]),
+    ("the command: glibc's mmap threshold left as it was", "goalgebra/cli.py",
+     "(-3, KEPT_BLOCK_BYTES)", "(-4, KEPT_BLOCK_BYTES)", ["tests/test_cli.py"]),
+    ("a saved setting from before precision read at today's default", "goalgebra/options.py",
+     "    data = {**{k: v for k, v in ADDED_SETTINGS.items() if k in names}, **data}\n", "",
+     ["tests/test_options.py"]),
 ]
 
 

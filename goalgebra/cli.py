@@ -725,8 +725,33 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+# glibc returns a freed block of over 32 MB (its largest dynamic mmap threshold) to the
+# system at once, so the next one is zero-filled page by page: a [30522, 384] gradient of the
+# encoder-decoder's word embeddings is 47 MB, and those page faults were a third of a control
+# step (bench_control_step.py). Blocks up to 256 MB are kept for reuse instead.
+KEPT_BLOCK_BYTES, KEPT_TOP_BYTES = 256 << 20, 512 << 20
+
+
+def keep_freed_memory() -> None:
+    """Have glibc keep freed blocks up to ``KEPT_BLOCK_BYTES`` for reuse, in this process
+    (mallopt) and in the processes it starts (their environment); glibc's own variables,
+    where set, are kept. Nothing where the C library is not glibc."""
+    settings = {"MALLOC_MMAP_THRESHOLD_": (-3, KEPT_BLOCK_BYTES),  # mallopt's M_MMAP_THRESHOLD
+                "MALLOC_TRIM_THRESHOLD_": (-1, KEPT_TOP_BYTES)}  # and M_TRIM_THRESHOLD
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        for name, (option, default) in settings.items():
+            value = int(os.environ.setdefault(name, str(default)))
+            libc.mallopt(option, value)
+    except (OSError, AttributeError, ValueError):  # not glibc, or a value it would not read
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    keep_freed_memory()
     try:
         # only the command given has its options built ("": none, for the top-level help)
         args = build_parser(argv[0] if argv and argv[0] in COMMANDS else "").parse_args(argv)

@@ -92,11 +92,27 @@ def validate(config: Any) -> None:
         _check(f.name, getattr(config, f.name), hints[f.name], dict(f.metadata))
 
 
+# Settings added after configurations were saved, with the value that does what the code did
+# before them: a saved configuration without one ran with that value.
+ADDED_SETTINGS: dict[str, Any] = {"precision": "fp32"}
+
+
+def comparable(data: Any) -> Any:
+    """Saved or current settings (as JSON holds them) in a form equal for equal settings: the
+    ``ADDED_SETTINGS`` at their old value left out, at every depth."""
+    if not isinstance(data, dict):
+        return data
+    return {k: comparable(v) for k, v in data.items()
+            if not (k in ADDED_SETTINGS and v == ADDED_SETTINGS[k])}
+
+
 def from_dict(cls, data: Any, what: str):
-    """A config rebuilt from saved JSON; ValueError naming ``what`` when it does not fit."""
+    """A config rebuilt from saved JSON (an ``ADDED_SETTINGS`` it predates at its old
+    value); ValueError naming ``what`` when it does not fit."""
     if not isinstance(data, dict):
         raise ValueError(f"{what} is not a settings object")
     names = {f.name for f in dataclasses.fields(cls)}
+    data = {**{k: v for k, v in ADDED_SETTINGS.items() if k in names}, **data}
     unknown = sorted(set(data) - names)
     if unknown:
         raise ValueError(f"{what} has an unknown setting {unknown[0]!r}")

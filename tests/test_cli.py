@@ -1,6 +1,7 @@
 import contextlib
 import io
 import json
+import os
 import subprocess
 import sys
 
@@ -8,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from goalgebra.cli import main
+from goalgebra.cli import keep_freed_memory, main
 
 
 def run(*args):
@@ -133,3 +134,40 @@ def test_parse_help_and_refusals_import_no_torch():
     result = subprocess.run([sys.executable, "-c", light], capture_output=True, text=True,
                             timeout=120)
     assert result.stdout.strip() == "[]", result.stdout + result.stderr  # nor gymnasium
+
+
+MMAPPED_AFTER_MALLOC = """
+import ctypes, sys
+class Info(ctypes.Structure):  # glibc's struct mallinfo2: ten size_t fields
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena ordblks smblks hblks hblkhd usmblks "
+                                               "fsmblks uordblks fordblks keepcost").split()]
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype, libc.malloc.restype = Info, ctypes.c_void_p
+if sys.argv[1] == "kept":
+    from goalgebra.cli import keep_freed_memory
+    keep_freed_memory()
+block = libc.malloc(64 << 20)  # a 64 MB block: over glibc's 32 MB mmap threshold
+print(libc.mallinfo2().hblkhd)
+"""
+
+
+def test_the_command_keeps_large_freed_blocks_in_the_heap_and_a_set_value_stands(monkeypatch):
+    import ctypes
+
+    try:
+        assert ctypes.CDLL("libc.so.6").mallinfo2 is not None
+    except (OSError, AttributeError):
+        pytest.skip("not glibc >= 2.33")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+
+    def mmapped(mode: str) -> int:
+        out = subprocess.run([sys.executable, "-c", MMAPPED_AFTER_MALLOC, mode], env=env,
+                             capture_output=True, text=True, check=True).stdout
+        return int(out)
+    assert mmapped("default") >= 64 << 20  # glibc's default: mapped alone, unmapped when freed
+    assert mmapped("kept") < 64 << 20  # from the heap, where a freed block stays for reuse
+    monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "1000000")
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    keep_freed_memory()
+    assert os.environ["MALLOC_MMAP_THRESHOLD_"] == "1000000"  # the user's own value stands
+    assert os.environ["MALLOC_TRIM_THRESHOLD_"] == str(512 << 20)  # inherited by children

@@ -5,7 +5,15 @@ import dataclasses
 
 import pytest
 
-from goalgebra.options import add_options, from_dict, from_preset, overrides, setting, validate
+from goalgebra.options import (
+    add_options,
+    comparable,
+    from_dict,
+    from_preset,
+    overrides,
+    setting,
+    validate,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,3 +104,14 @@ def test_a_union_of_a_config_and_none_checks_the_config():
         from_dict(Nested, {"inner": {"count": 0}}, "x")
     with pytest.raises(ValueError, match="'inner' must be a Example"):
         Nested(inner=3)
+
+
+def test_a_config_saved_before_a_setting_was_added_reads_back_at_its_old_value():
+    from goalgebra.translators.pretrain import PretrainConfig
+
+    saved = {k: v for k, v in dataclasses.asdict(PretrainConfig()).items() if k != "precision"}
+    assert PretrainConfig().precision == "bf16"  # the default now ...
+    assert from_dict(PretrainConfig, saved, "saved").precision == "fp32"  # ... not then
+    assert comparable(saved) == comparable({**saved, "precision": "fp32"})
+    assert comparable(saved) != comparable({**saved, "precision": "bf16"})
+    assert comparable({"a": {"precision": "fp32", "b": 1}}) == {"a": {"b": 1}}  # at any depth

@@ -202,6 +202,22 @@ def test_pretraining_resumes_after_an_interruption_as_if_never_stopped(tokenizer
     with pytest.raises(TranslatorError, match="another config or corpus"):
         pretrain(toy_config("denoise", steps=8), str(tmp_path / "cut"), tiny_bert(tokenizer),
                  tokenizer, corpus, log=lambda _: None)
+    with pytest.raises(TranslatorError, match="another config or corpus"):  # made bf16
+        pretrain(toy_config("span", steps=8, checkpoint_every=2, precision="fp32"),
+                 str(tmp_path / "cut"), tiny_bert(tokenizer), tokenizer, corpus,
+                 log=lambda _: None)
+
+
+def test_bf16_pretraining_runs_its_matrix_products_in_bfloat16(tokenizer, tmp_path):
+    corpus = (TOY, {"sha256": "toy", "sentences": len(TOY), "words": 0})
+    dtypes = []
+    model = tiny_bert(tokenizer)
+    model.get_output_embeddings().register_forward_hook(
+        lambda _module, _inputs, out: dtypes.append(out.dtype))
+    for precision in ("fp32", "bf16"):
+        pretrain(toy_config("span", steps=1, precision=precision), str(tmp_path / precision),
+                 model, tokenizer, corpus, log=lambda _: None)
+    assert dtypes == [torch.float32, torch.bfloat16]
 
 
 def test_a_checkpoint_loads_only_with_its_checksum(tokenizer, tmp_path):

@@ -65,8 +65,10 @@ class ControlConfig:
                                       "--no-well-formed: freely, as the paper (invalid: -1)")
     pretrained: str = setting(os.path.join("runs", "pretrained"), "folder holding the "
                               "`goalgebra pretrain` checkpoints span/ and denoise/")
-    precision: str = setting("fp32", "a training step's matrix products: fp32, or bf16 "
-                                     "(autocast; weights and updates stay fp32)",
+    # bf16: 2x the step of 2026-12-18 (fp32 1.6x), and trials step for step like fp32's
+    # (benchmarks/RESULTS.md); the studies of issue 34 before it ran fp32
+    precision: str = setting("bf16", "a training step's matrix products: bf16 (autocast; "
+                                     "weights and updates stay fp32) or fp32",
                              choices=PRECISIONS)
     seed: int = setting(0, "random seed", minimum=0)
 

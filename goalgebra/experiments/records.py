@@ -13,6 +13,7 @@ import numpy as np
 
 from goalgebra import storage
 from goalgebra.core.algebra import extended_evaluation
+from goalgebra.options import comparable
 
 SETTING_FILE = "setting.json"  # in a reproduce grid's setting folder: {"design": ...}
 
@@ -28,20 +29,14 @@ def design_of(folder: str, translator_design: str) -> str:
     return name if name in ("best", "control", "extended") else translator_design
 
 
-# Settings added after run folders were saved, with the value that does what the code did
-# before them: a saved configuration without one ran with that value.
-ADDED_SETTINGS = {"precision": "fp32"}
-
-
 def same_setting(saved, config: dict) -> bool:
     """Whether trials of ``saved`` (a configuration as JSON holds it) and of ``config`` are
     alike: equal but for the number of trials, so that a run asked for more resumes the ones
-    it holds, and for ``ADDED_SETTINGS`` that ``saved`` predates at their old value."""
-    def setting(data, top: bool = True):
-        if not isinstance(data, dict):
-            return data if not top else {}
-        return {k: setting(v, False) for k, v in data.items() if not (top and k == "trials")
-                and not (k in ADDED_SETTINGS and v == ADDED_SETTINGS[k])}
+    it holds, and for the settings ``saved`` predates at their old value
+    (``options.ADDED_SETTINGS``)."""
+    def setting(data) -> dict:
+        return {k: v for k, v in comparable(data).items() if k != "trials"} \
+            if isinstance(data, dict) else {}
     return setting(saved) == setting(config)
 
 

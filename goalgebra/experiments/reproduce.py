@@ -316,9 +316,9 @@ BASELINE_STEP_S = 0.017
 CONTROL_STEP_S = {("env", "pretrained"): 0.5, ("env", "random"): 0.58,
                   ("logic", "pretrained"): 0.5, ("logic", "random"): 0.56}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
-# A step of the control's pretraining (2026-12-21: 100 steps in 295 s on both cores, 300 in
-# 30.6 min on one beside another job).
-PRETRAIN_STEP_S = 4.0
+# A step of the control's pretraining on both cores (2026-12-22, alone: bf16 2.0 s, fp32
+# 3.9-4.3 s; 2026-12-21, fp32: 100 steps in 295 s).
+PRETRAIN_STEP_S = 2.0
 # Under a time limit a job starts only while 1.75x its estimated cost fits in the time left:
 # the same setting's control trials vary by up to 1.8x in wall time.
 COST_MARGIN = 1.75

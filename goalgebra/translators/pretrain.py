@@ -42,7 +42,7 @@ import torch
 
 from goalgebra import storage
 from goalgebra.core.algebra import COLORS, OTHER_WORDINGS, PRIMITIVES, SYNONYMS, TYPES
-from goalgebra.options import from_dict, from_preset, setting, validate
+from goalgebra.options import comparable, from_dict, from_preset, setting, validate
 from goalgebra.storage import CheckpointError
 from goalgebra.translators.decoding import TranslatorError
 
@@ -80,6 +80,9 @@ class PretrainConfig:
     packages: list[str] = setting(help="installed packages whose docstrings are the corpus",
                                   factory=lambda: list(CORPUS_PACKAGES))
     checkpoint_every: int = setting(100, "steps between saved versions", minimum=1)
+    # bf16: 2x a step (RESULTS); checkpoints made before this setting ran fp32
+    precision: str = setting("bf16", "a step's matrix products: bf16 (autocast; weights and "
+                                     "updates stay fp32) or fp32", choices=("fp32", "bf16"))
     seed: int = setting(0, "random seed", minimum=0)
 
     def __post_init__(self):
@@ -316,7 +319,9 @@ def pretrain(config: PretrainConfig, out: str, model, tokenizer,
     started, window = time.perf_counter(), []
     for step in range(meta["step"], config.steps):
         torch.manual_seed(config.seed * 1_000_003 + step)  # dropout's masks: resumable too
-        loss = loss_of(model, batch(encoded, step, config, special))
+        with torch.autocast(next(model.parameters()).device.type, dtype=torch.bfloat16,
+                            enabled=config.precision == "bf16"):
+            loss = loss_of(model, batch(encoded, step, config, special))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -383,8 +388,8 @@ def resume(out: str, config: PretrainConfig, source: dict, model, optimizer) -> 
     from safetensors.torch import load_file
 
     path, meta = read(out)
-    mine = {**asdict(config), "steps": None, "checkpoint_every": None}
-    theirs = {**meta["config"], "steps": None, "checkpoint_every": None}
+    mine = comparable({**asdict(config), "steps": None, "checkpoint_every": None})
+    theirs = comparable({**meta["config"], "steps": None, "checkpoint_every": None})
     if mine != theirs or meta["corpus"]["sha256"] != source["sha256"]:
         raise TranslatorError(f"{out} was pretrained with another config or corpus; choose "
                               "another --out")
