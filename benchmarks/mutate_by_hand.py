@@ -235,6 +235,11 @@ MUTANTS = [
      T_STEP),
     ("a learning step: bf16 asked, fp32 run", DECODING,
      'enabled=precision == "bf16"', 'enabled=precision == "fp16"', T_STEP),
+    ("a bf16 step: the env reward's rollouts under its autocast", FINETUNE,
+     "    with torch.autocast(translator.device.type, enabled=False):",
+     "    with torch.autocast(translator.device.type, enabled=True):",
+     ["tests/test_finetune.py::test_a_bf16_step_with_env_feedback_rolls_out_learned_values_at_"
+      "their_own_precision"]),
     ("pretraining: bf16 asked, fp32 run", "goalgebra/translators/pretrain.py",
      'enabled=config.precision == "bf16"', "enabled=False",
      ["tests/test_pretrain.py::test_bf16_pretraining_runs_its_matrix_products_in_bfloat16"]),

@@ -220,3 +220,26 @@ def test_bf16_steps_run_the_matrix_products_in_bfloat16_and_still_learn(tokenize
     result = finetune(tr, make_optimizer(tr, config), MISSION, TRUTH, ExactValues(), config,
                       log=lambda _: None)
     assert result["solved"] and result["steps"] < 150, result["steps"]
+
+
+def test_a_bf16_step_with_env_feedback_rolls_out_learned_values_at_their_own_precision(
+        tokenizer):
+    """The step's autocast covers the translator's passes, not the value network the env
+    reward acts through (a bf16 Q-value written into its fp32 table failed in quick)."""
+    import numpy as np
+
+    from goalgebra.core.algebra import VALUE_FUNCTIONS
+    from goalgebra.core.rollout import RoomBatch
+    from goalgebra.values.dqn import Learner
+    from goalgebra.values.qnets import LearnedValues, SharedQNetwork
+
+    torch.manual_seed(0)
+    net = SharedQNetwork(11 ** 2, len(VALUE_FUNCTIONS), 16)  # untrained: only its dtype matters
+    values = LearnedValues([Learner(list(VALUE_FUNCTIONS), net, net, None)])
+    tr = tied_tiny_translator(tokenizer)
+    config = FinetuneConfig(feedback="env", rollouts=3, samples=4, frozen="none",
+                            on_equal="push", precision="bf16")
+    rooms = RoomBatch(config.rollouts * config.samples)
+    assert train_step(tr, make_optimizer(tr, config), MISSION, TRUTH, values, config,
+                      np.random.default_rng(0), torch.Generator().manual_seed(0), rooms)
+    assert rooms.env_steps > 0

@@ -147,8 +147,10 @@ def _update(translator: AlgebraDecoder, optimizer: torch.optim.Optimizer, missio
     else:  # the passes that draw the samples also give their log-probabilities
         seqs, logp, entropy = translator.sample_scored(mission, config.samples_per_step,
                                                        config.temperature, generator=gen)
-    rewards = step_rewards([translator.to_text(q) for q in seqs], truth, values, config,
-                           reward_rooms, seed=int(rng.integers(2**31)))
+    # the rollouts act through the value functions at their own precision, not the step's
+    with torch.autocast(translator.device.type, enabled=False):
+        rewards = step_rewards([translator.to_text(q) for q in seqs], truth, values, config,
+                               reward_rooms, seed=int(rng.integers(2**31)))
     r = torch.tensor([reward - translator.reading_cost(q) for reward, q in zip(rewards, seqs,
                                                                               strict=True)])
     if config.update == "paper":
