@@ -224,9 +224,9 @@ class AlgebraDecoder:
         float32).
 
         Word embeddings tied to the LM head get their lookups' gradient as sparse rows: the
-        head's gradient is dense over the vocabulary anyway, and a dense zero-filled
-        [vocab, d] tensor per lookup (three a step in the encoder-decoder) was a fifth of a
-        bf16 step. The sum is the same; AdamW still sees one dense gradient."""
+        head's gradient is dense over the vocabulary anyway, and each lookup (three a step in
+        the encoder-decoder) made its own zero-filled [vocab, d] tensor (2-5% of an fp32 step,
+        bench_control_step.py). The sum is the same; AdamW still sees one dense gradient."""
         if precision not in PRECISIONS:
             raise TranslatorError(f"precision must be one of {', '.join(PRECISIONS)}, not "
                                   f"{precision!r}")
