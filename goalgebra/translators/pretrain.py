@@ -44,7 +44,7 @@ from goalgebra import storage
 from goalgebra.core.algebra import COLORS, OTHER_WORDINGS, PRIMITIVES, SYNONYMS, TYPES
 from goalgebra.options import comparable, from_dict, from_preset, setting, validate
 from goalgebra.storage import CheckpointError
-from goalgebra.translators.decoding import TranslatorError
+from goalgebra.translators.decoding import PRECISIONS, TranslatorError
 
 OBJECTIVES = ("span", "denoise")
 CORPUS_PACKAGES = ("numpy", "scipy", "torch", "transformers", "matplotlib", "networkx",
@@ -82,7 +82,7 @@ class PretrainConfig:
     checkpoint_every: int = setting(100, "steps between saved versions", minimum=1)
     # bf16: 2x a step (RESULTS); checkpoints made before this setting ran fp32
     precision: str = setting("bf16", "a step's matrix products: bf16 (autocast; weights and "
-                                     "updates stay fp32) or fp32", choices=("fp32", "bf16"))
+                                     "updates stay fp32) or fp32", choices=PRECISIONS)
     seed: int = setting(0, "random seed", minimum=0)
 
     def __post_init__(self):
