@@ -26,7 +26,10 @@ def test_every_arm_is_the_paper_made_faithful():
         assert f.update == ("paper" if update == "paper" else "default")
         assert f.feedback == feedback and f.lr == 1e-5
         assert (f.solved_by, f.check_episodes, f.solved_successes) == ("rollouts", 100, 95)
-        assert f.check_every == 10 and f.max_steps == 300 and f.precision == "bf16"
+        assert f.check_every == 10 and f.max_steps == 300
+    for precision in ("fp32", "bf16"):  # the study's precision is each arm's step's
+        grid = arms(ControlConfig(precision=precision))
+        assert {s.finetune.precision for s in grid.values()} == {precision}
 
 
 def test_free_decoding_arms_have_their_own_names():

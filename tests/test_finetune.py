@@ -5,7 +5,7 @@ import torch
 
 from goalgebra.core.algebra import truth_of
 from goalgebra.core.rollout import Episode
-from goalgebra.translators.decoding import TranslatorError
+from goalgebra.translators.decoding import TranslatorError, default_precision
 from goalgebra.translators.finetune import (
     FinetuneConfig,
     finetune,
@@ -220,6 +220,20 @@ def test_bf16_steps_run_the_matrix_products_in_bfloat16_and_still_learn(tokenize
     result = finetune(tr, make_optimizer(tr, config), MISSION, TRUTH, ExactValues(), config,
                       log=lambda _: None)
     assert result["solved"] and result["steps"] < 150, result["steps"]
+
+
+@pytest.mark.parametrize("bf16, amx, expected", [(True, False, "bf16"), (False, True, "bf16"),
+                                                 (False, False, "fp32")])
+def test_the_default_precision_is_bf16_only_where_the_cpu_multiplies_it_natively(
+        monkeypatch, bf16, amx, expected):
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: bf16)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    assert default_precision() == expected
+
+
+def test_a_torch_without_the_cpu_probes_defaults_to_fp32(monkeypatch):
+    monkeypatch.delattr(torch.cpu, "_is_avx512_bf16_supported")
+    assert default_precision() == "fp32"
 
 
 def test_a_bf16_step_with_env_feedback_rolls_out_learned_values_at_their_own_precision(

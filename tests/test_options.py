@@ -109,9 +109,14 @@ def test_a_union_of_a_config_and_none_checks_the_config():
 def test_a_config_saved_before_a_setting_was_added_reads_back_at_its_old_value():
     from goalgebra.translators.pretrain import PretrainConfig
 
-    saved = {k: v for k, v in dataclasses.asdict(PretrainConfig()).items() if k != "precision"}
-    assert PretrainConfig().precision == "bf16"  # the default now ...
-    assert from_dict(PretrainConfig, saved, "saved").precision == "fp32"  # ... not then
+    @dataclasses.dataclass(frozen=True)
+    class Later:  # a config whose default today is not the old value (on every machine)
+        count: int = setting(3, "a count")
+        precision: str = setting("bf16", "a precision")
+    assert from_dict(Later, {"count": 2}, "saved") == Later(count=2, precision="fp32")
+    now = PretrainConfig(precision="bf16")
+    saved = {k: v for k, v in dataclasses.asdict(now).items() if k != "precision"}
+    assert from_dict(PretrainConfig, saved, "saved").precision == "fp32"
     assert comparable(saved) == comparable({**saved, "precision": "fp32"})
     assert comparable(saved) != comparable({**saved, "precision": "bf16"})
     assert comparable({"a": {"precision": "fp32", "b": 1}}) == {"a": {"b": 1}}  # at any depth

@@ -202,8 +202,9 @@ def test_pretraining_resumes_after_an_interruption_as_if_never_stopped(tokenizer
     with pytest.raises(TranslatorError, match="another config or corpus"):
         pretrain(toy_config("denoise", steps=8), str(tmp_path / "cut"), tiny_bert(tokenizer),
                  tokenizer, corpus, log=lambda _: None)
-    with pytest.raises(TranslatorError, match="another config or corpus"):  # made bf16
-        pretrain(toy_config("span", steps=8, checkpoint_every=2, precision="fp32"),
+    other = "bf16" if config.precision == "fp32" else "fp32"  # made at the machine's default
+    with pytest.raises(TranslatorError, match="another config or corpus"):
+        pretrain(toy_config("span", steps=8, checkpoint_every=2, precision=other),
                  str(tmp_path / "cut"), tiny_bert(tokenizer), tokenizer, corpus,
                  log=lambda _: None)
 

@@ -36,7 +36,7 @@ from goalgebra.experiments.records import load_trials
 from goalgebra.experiments.report import transfer_row
 from goalgebra.experiments.serial import SerialConfig, run_serial
 from goalgebra.options import setting, validate
-from goalgebra.translators.decoding import PRECISIONS
+from goalgebra.translators.decoding import PRECISIONS, default_precision
 from goalgebra.translators.finetune import CHECK_EPISODES, FinetuneConfig
 from goalgebra.translators.pretrain import OBJECTIVES, read
 from goalgebra.translators.seq2seq import Seq2SeqConfig
@@ -65,11 +65,11 @@ class ControlConfig:
                                       "--no-well-formed: freely, as the paper (invalid: -1)")
     pretrained: str = setting(os.path.join("runs", "pretrained"), "folder holding the "
                               "`goalgebra pretrain` checkpoints span/ and denoise/")
-    # bf16: 2x the step of 2026-12-18 (fp32 1.6x), and trials step for step like fp32's
-    # (benchmarks/RESULTS.md); the studies of issue 34 before it ran fp32
-    precision: str = setting("bf16", "a training step's matrix products: bf16 (autocast; "
-                                     "weights and updates stay fp32) or fp32",
-                             choices=PRECISIONS)
+    # the machine's faster one (bf16 trials step for step like fp32's: benchmarks/RESULTS.md);
+    # the studies of issue 34 before this setting ran fp32
+    precision: str = setting(default_precision(), "a training step's matrix products: bf16 "
+                             "(autocast; weights and updates stay fp32) or fp32; the default "
+                             "is this CPU's faster one", choices=PRECISIONS)
     seed: int = setting(0, "random seed", minimum=0)
 
     def __post_init__(self):

@@ -44,7 +44,7 @@ from goalgebra import storage
 from goalgebra.core.algebra import COLORS, OTHER_WORDINGS, PRIMITIVES, SYNONYMS, TYPES
 from goalgebra.options import comparable, from_dict, from_preset, setting, validate
 from goalgebra.storage import CheckpointError
-from goalgebra.translators.decoding import PRECISIONS, TranslatorError
+from goalgebra.translators.decoding import PRECISIONS, TranslatorError, default_precision
 
 OBJECTIVES = ("span", "denoise")
 CORPUS_PACKAGES = ("numpy", "scipy", "torch", "transformers", "matplotlib", "networkx",
@@ -80,9 +80,10 @@ class PretrainConfig:
     packages: list[str] = setting(help="installed packages whose docstrings are the corpus",
                                   factory=lambda: list(CORPUS_PACKAGES))
     checkpoint_every: int = setting(100, "steps between saved versions", minimum=1)
-    # bf16: 2x a step (RESULTS); checkpoints made before this setting ran fp32
-    precision: str = setting("bf16", "a step's matrix products: bf16 (autocast; weights and "
-                                     "updates stay fp32) or fp32", choices=PRECISIONS)
+    # the machine's faster one (RESULTS); checkpoints made before this setting ran fp32
+    precision: str = setting(default_precision(), "a step's matrix products: bf16 (autocast; "
+                             "weights and updates stay fp32) or fp32; the default is this "
+                             "CPU's faster one", choices=PRECISIONS)
     seed: int = setting(0, "random seed", minimum=0)
 
     def __post_init__(self):
