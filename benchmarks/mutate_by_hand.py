@@ -39,6 +39,8 @@ T_PHRASE = ["tests/test_phrase.py::test_a_word_no_training_mission_held_is_trust
             "the_reading_cannot_turn_on_it"]
 T_NOTED = ["tests/test_finetune.py::test_the_words_of_a_mission_read_right_at_once_are_noted"]
 DECODING = "goalgebra/translators/decoding.py"
+T_WEIGHTS = ["tests/test_serial.py::test_a_folder_refuses_trials_from_other_pretrained_"
+             "weights"]
 T_STEP = ["tests/test_finetune.py::test_a_step_gives_tied_embeddings_the_gradient_of_the_dense_"
           "lookup", "tests/test_finetune.py::test_bf16_steps_run_the_matrix_products_in_bfloat16_"
           "and_still_learn"]
@@ -248,6 +250,18 @@ MUTANTS = [
     ("a saved setting from before precision read at today's default", "goalgebra/options.py",
      "    data = {**{k: v for k, v in ADDED_SETTINGS.items() if k in names}, **data}\n", "",
      ["tests/test_options.py"]),
+    ("the default precision: AMX not taken for native bf16", DECODING,
+     "cpu._is_avx512_bf16_supported() or cpu._is_amx_tile_supported()",
+     "cpu._is_avx512_bf16_supported()", ["tests/test_finetune.py"]),
+    ("the pretraining model's random parts: the seed ignored", "goalgebra/translators/models.py",
+     "            torch.manual_seed(seed)\n", "            pass\n",
+     ["tests/test_seq2seq.py::test_the_pretraining_model_starts_from_the_same_weights_for_the_"
+      "same_seed"]),
+    ("pretrained weights known by their file's checksum", "goalgebra/experiments/serial.py",
+     '    return storage.tensors_sha256(storage.verified(version, "model.safetensors"))',
+     '    return version[1]["files"]["model.safetensors"]', T_WEIGHTS),
+    ("a folder that recorded the weights' file checksum refused", "goalgebra/experiments/serial.py",
+     "theirs not in (identity, _file_identity(config))", "theirs != identity", T_WEIGHTS),
 ]
 
 

@@ -442,7 +442,7 @@ def cmd_pretrain(args) -> None:
     given = overrides(args, type(make_config()))
     given.pop("objective", None)  # the preset named by --objective holds it
     config = make_config(args.objective, **given)
-    model, tokenizer = minilm_encoder_decoder(pretrained=True)
+    model, tokenizer = minilm_encoder_decoder(pretrained=True, seed=config.seed)
     meta = pretrain(config, args.out, model, tokenizer, log=_quiet(args))
     corpus = meta["corpus"]
     print(f"pretrained ({config.objective}) for {meta['step']:,} steps in "

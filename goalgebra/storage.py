@@ -47,6 +47,22 @@ def sha256(path: str) -> str:
     return h.hexdigest()
 
 
+def tensors_sha256(path: str) -> str:
+    """SHA-256 of a safetensors file's tensors (each name, dtype, shape and bytes, in name
+    order): equal for equal weights, where the file's own checksum is not (safetensors writes
+    its header's metadata in a different order in each process)."""
+    import torch
+    from safetensors import safe_open
+
+    h = hashlib.sha256()
+    with safe_open(path, "pt") as f:
+        for name in sorted(f.keys()):
+            t = f.get_tensor(name)
+            h.update(f"{name} {t.dtype} {list(t.shape)}\n".encode())
+            h.update(t.contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def _fsync_dir(path: str) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -139,8 +155,23 @@ def provenance() -> dict:
             return None
     torch = sys.modules.get("torch")
     return {"python": platform.python_version(), "machine": platform.platform(),
-            "cpus": os.cpu_count(), **{name: installed(name) for name in PROVENANCE_PACKAGES},
+            "cpus": os.cpu_count(), **cpu(), **{name: installed(name) for name in
+                                                 PROVENANCE_PACKAGES},
             "torch_threads": torch.get_num_threads() if torch else None}
+
+
+def cpu(cpuinfo: str = "/proc/cpuinfo") -> dict:
+    """The CPU's model and whether it has native bfloat16 (AVX512-BF16 or AMX), which decides
+    a training step's default precision and its speed (Linux; elsewhere unknown: None)."""
+    try:
+        with open(cpuinfo) as f:
+            fields = dict(line.split(":", 1) for line in f.read().split("\n\n")[0].splitlines()
+                          if ":" in line)
+    except OSError:
+        return {"cpu": None, "cpu_bf16": None}
+    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    flags = set(fields.get("flags", "").split())
+    return {"cpu": fields.get("model name"), "cpu_bf16": bool(flags & {"avx512_bf16", "amx_tile"})}
 
 
 def has_version(folder: str) -> bool:

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from goalgebra.translators.decoding import GRAMMARS, TranslatorError, well_formed_next
-from goalgebra.translators.models import build_translator
+from goalgebra.translators.models import build_translator, minilm_encoder_decoder
 from goalgebra.translators.seq2seq import Seq2SeqConfig, Seq2SeqTranslator
 from tests.conftest import MISSION, tiny_bert
 
@@ -169,3 +169,21 @@ def test_the_minilm_path_runs():
     assert 0 < prob <= 1 and all(w in GRAMMARS["conjunctive"] for w in text.split())
     np.testing.assert_allclose(
         torch.softmax(tr.scores(tr.context(MISSION), [[]]), -1).sum().item(), 1.0, rtol=1e-5)
+
+
+def test_the_pretraining_model_starts_from_the_same_weights_for_the_same_seed():
+    """Its cross-attention and LM-head transform start random: unseeded, every `goalgebra
+    pretrain` started elsewhere (found 2026-12-22: two runs of one command differed at step 2)."""
+    state = torch.random.get_rng_state()
+    first, _ = minilm_encoder_decoder(seed=0)
+    assert torch.equal(torch.random.get_rng_state(), state)  # torch's own state left alone
+    again, _ = minilm_encoder_decoder(seed=0)
+    other, _ = minilm_encoder_decoder(seed=1)
+    random_parts = [k for k in first.state_dict() if "crossattention" in k]
+    assert random_parts
+    for k in random_parts:
+        assert torch.equal(first.state_dict()[k], again.state_dict()[k]), k
+    assert not all(torch.equal(first.state_dict()[k], other.state_dict()[k])
+                   for k in random_parts)
+    name = "encoder.encoder.layer.0.attention.self.query.weight"  # MiniLM's, for any seed
+    assert torch.equal(first.state_dict()[name], other.state_dict()[name])

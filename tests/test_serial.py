@@ -118,27 +118,39 @@ def test_a_killed_serial_run_keeps_its_finished_trials_and_reruns_the_interrupte
 
 
 def test_a_folder_refuses_trials_from_other_pretrained_weights(tmp_path):
-    """A `pretrain` folder made again holds other weights (its corpus follows the installed
-    packages' docstrings): trials started from each must not be averaged as one arm."""
+    """A `pretrain` folder made again holds other weights where the corpus (the installed
+    packages' docstrings) moved: trials started from each must not be averaged as one arm.
+    The same weights written again are accepted, though safetensors orders the file's header
+    differently in each process; so is a folder that recorded the file's checksum."""
     import os
-    from pathlib import Path
+
+    import torch
+    from safetensors.torch import save_file
 
     from goalgebra import storage
-    from goalgebra.experiments.serial import check_config
+    from goalgebra.experiments.serial import PRETRAINED_KEY, check_config
     from goalgebra.translators.seq2seq import Seq2SeqConfig
 
     weights = str(tmp_path / "pretrained")
 
-    def make_weights(data: bytes) -> None:
+    def make_weights(value: float, metadata: dict) -> None:
         with storage.new_version(weights, {"kind": "pretrained"}) as tmp:
-            (Path(tmp) / "model.safetensors").write_bytes(data)
-    make_weights(b"first")
+            save_file({"b": torch.full((2,), value), "a": torch.zeros(3)},
+                      os.path.join(tmp, "model.safetensors"), metadata=metadata)
+    make_weights(1.0, {"x": "a", "y": "b"})
     config = dataclasses.replace(PRESETS["paper"], translator=Seq2SeqConfig(pretraining=weights))
     out = str(tmp_path / "arm")
     os.makedirs(out)
     check_config(config, out)
     storage.append_jsonl(os.path.join(out, "trials.jsonl"), {"trial": 0, "steps": [1]})
     check_config(config, out)  # the same weights: resumes
-    make_weights(b"second")
+    make_weights(1.0, {"y": "b", "x": "a", "z": "c"})  # the same tensors, another header
+    check_config(config, out)
+    make_weights(2.0, {"x": "a", "y": "b"})
     with pytest.raises(ValueError, match="fine-tuned from other pretrained weights"):
         check_config(config, out)
+    path = os.path.join(out, "config.json")  # a folder from before: the file's checksum
+    file_sha = storage.read_version(weights)[1]["files"]["model.safetensors"]
+    storage.write_json(path, {**storage.read_json(path), PRETRAINED_KEY: file_sha})
+    check_config(config, out)
+    assert storage.read_json(path)[PRETRAINED_KEY] == file_sha  # as its trials recorded it

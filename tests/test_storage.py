@@ -154,3 +154,14 @@ def test_a_writer_that_fails_leaves_the_old_file(tmp_path):
         storage.write_with(path, broken)
     with open(path) as f:
         assert f.read() == "old" and os.listdir(tmp_path) == ["fig.png"]
+
+
+def test_the_cpu_is_recorded_with_whether_it_multiplies_bf16_natively(tmp_path):
+    info = tmp_path / "cpuinfo"
+    for flags, native in (("fpu avx2 fma", False), ("fpu avx512f avx512_bf16", True),
+                          ("fpu amx_tile amx_bf16", True)):
+        info.write_text(f"processor\t: 0\nmodel name\t: Some CPU\nflags\t\t: {flags}\n\n"
+                        "processor\t: 1\nmodel name\t: Other\nflags\t\t: fpu\n")
+        assert storage.cpu(str(info)) == {"cpu": "Some CPU", "cpu_bf16": native}
+    assert storage.cpu(str(tmp_path / "none")) == {"cpu": None, "cpu_bf16": None}
+    assert {"cpu", "cpu_bf16"} <= set(storage.provenance())

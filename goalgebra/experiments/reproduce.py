@@ -232,7 +232,7 @@ def ensure_pretraining(out: str, config: ReproduceConfig, log: Callable[[str], N
         log(f"pretraining: reusing the finished {CONTROL_PRETRAINING} run in {folder}")
         return folder
     log(f"pretraining: {CONTROL_PRETRAINING}, {wanted.steps:,} steps, in {folder}")
-    model, tokenizer = minilm_encoder_decoder(pretrained=True)
+    model, tokenizer = minilm_encoder_decoder(pretrained=True, seed=wanted.seed)
     meta = pretrain.pretrain(wanted, folder, model, tokenizer, log=log)
     log(f"pretraining: done in {meta['seconds']:.0f} s")
     return folder

@@ -109,10 +109,12 @@ def _seq2seq(config: Seq2SeqConfig):
     return model, tokenizer
 
 
-def minilm_encoder_decoder(pretrained: bool = True):
+def minilm_encoder_decoder(pretrained: bool = True, seed: int | None = None):
     """(model, tokenizer): an encoder-decoder with both halves warm-started from MiniLM (its
     cross-attention starts random), or the same architecture at random; word embeddings
-    shared by encoder, decoder and LM head as in T5."""
+    shared by encoder, decoder and LM head as in T5. With ``seed`` the random weights are
+    drawn from a generator seeded so, leaving torch's own state as it was; without it, from
+    torch's state (a fine-tuning trial seeds that first)."""
     from transformers import AutoTokenizer, BertConfig, EncoderDecoderConfig, EncoderDecoderModel
 
     path = minilm_path()
@@ -122,8 +124,11 @@ def minilm_encoder_decoder(pretrained: bool = True):
         decoder = BertConfig.from_pretrained(path, is_decoder=True, add_cross_attention=True)
         return EncoderDecoderModel(config=EncoderDecoderConfig.from_encoder_decoder_configs(
             BertConfig.from_pretrained(path), decoder))
-    model = hf(lambda: EncoderDecoderModel.from_encoder_decoder_pretrained(path, path)
-               if pretrained else random_model(), "the MiniLM encoder-decoder")
+    with torch.random.fork_rng(devices=[], enabled=seed is not None):
+        if seed is not None:
+            torch.manual_seed(seed)
+        model = hf(lambda: EncoderDecoderModel.from_encoder_decoder_pretrained(path, path)
+                   if pretrained else random_model(), "the MiniLM encoder-decoder")
     share_embeddings(model, tokenizer)
     return model, tokenizer
 
