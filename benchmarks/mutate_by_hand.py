@@ -262,6 +262,10 @@ MUTANTS = [
      '    return version[1]["files"]["model.safetensors"]', T_WEIGHTS),
     ("a folder that recorded the weights' file checksum refused", "goalgebra/experiments/serial.py",
      "theirs not in (identity, _file_identity(config))", "theirs != identity", T_WEIGHTS),
+    ("a refused folder's differing setting named without its old value",
+     "goalgebra/experiments/records.py",
+     "theirs, ours = saved.get(key, old), config.get(key, old)",
+     "theirs, ours = saved.get(key), config.get(key)", ["tests/test_records.py"]),
 ]
 
 

@@ -65,7 +65,8 @@ def test_a_folder_of_other_trials_is_refused_and_only_the_trial_count_may_grow(t
     check_setting(out, {"lr": 1}, {"lr": 2})  # no trials yet: nothing to mix with
     add_trial(out, record(0, [3, 0]))
     check_setting(out, {"lr": 1, "trials": 2}, {"lr": 1, "trials": 5})
-    with pytest.raises(ValueError, match="holds trials of another configuration"):
+    with pytest.raises(ValueError, match=r"holds trials of another configuration \(lr: 1 "
+                                         r"there, 2 now\)"):
         check_setting(out, {"lr": 1, "trials": 2}, {"lr": 2, "trials": 2})
     assert [r["trial"] for r in load_trials(out)] == [0]
 
@@ -77,7 +78,7 @@ def test_a_folder_saved_before_a_setting_was_added_resumes_only_at_its_old_value
     check_setting(out, saved, {"finetune": {"lr": 1, "precision": "fp32"}, "trials": 3})
     with pytest.raises(ValueError, match="holds trials of another configuration"):
         check_setting(out, saved, {"finetune": {"lr": 1, "precision": "bf16"}, "trials": 3})
-    with pytest.raises(ValueError, match="holds trials of another configuration"):
+    with pytest.raises(ValueError, match=r"\(finetune.precision: 'bf16' there, 'fp32' now\)"):
         check_setting(out, {"finetune": {"lr": 1, "precision": "bf16"}},
                       {"finetune": {"lr": 1, "precision": "fp32"}})
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from goalgebra import storage
 from goalgebra.core.algebra import extended_evaluation
-from goalgebra.options import comparable
+from goalgebra.options import ADDED_SETTINGS, comparable
 
 SETTING_FILE = "setting.json"  # in a reproduce grid's setting folder: {"design": ...}
 
@@ -34,17 +34,35 @@ def same_setting(saved, config: dict) -> bool:
     alike: equal but for the number of trials, so that a run asked for more resumes the ones
     it holds, and for the settings ``saved`` predates at their old value
     (``options.ADDED_SETTINGS``)."""
-    def setting(data) -> dict:
-        return {k: v for k, v in comparable(data).items() if k != "trials"} \
-            if isinstance(data, dict) else {}
-    return setting(saved) == setting(config)
+    return _compared(saved) == _compared(config)
+
+
+def _compared(data) -> dict:
+    """Settings as trials compare them: ``comparable``, without the number of trials."""
+    return {k: v for k, v in comparable(data).items() if k != "trials"} \
+        if isinstance(data, dict) else {}
+
+
+def first_difference(saved, config, path: str = "") -> str:
+    """The first setting (``finetune.precision``) whose value differs in two ``comparable``
+    configurations, with both values (an added setting left out: its old value)."""
+    if isinstance(saved, dict) and isinstance(config, dict):
+        for key in sorted(set(saved) | set(config)):
+            old = ADDED_SETTINGS.get(key)
+            theirs, ours = saved.get(key, old), config.get(key, old)
+            if theirs != ours:
+                return first_difference(theirs, ours, f"{path}.{key}" if path else key)
+        return ""
+    return f"{path}: {saved!r} there, {config!r} now"
 
 
 def check_setting(out: str, saved, config: dict) -> None:
-    """Refuse a folder whose trials were run under another configuration: averaging unlike
-    trials would mislead."""
+    """Refuse a folder whose trials were run under another configuration, naming the first
+    setting that differs: averaging unlike trials would mislead."""
     if load_trials(out) and not same_setting(saved, config):
-        raise ValueError(f"{out} holds trials of another configuration; choose another --out")
+        differs = first_difference(_compared(saved), _compared(config))
+        raise ValueError(f"{out} holds trials of another configuration ({differs}); choose "
+                         "another --out, or give that setting its value there")
 
 
 def add_trial(out: str, record: dict) -> None:
