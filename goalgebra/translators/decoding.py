@@ -33,13 +33,17 @@ GRAMMARS: dict[str, tuple[str, ...]] = {
 MAX_TOKENS = {"conjunctive": 3, "extended": 9}
 FROZEN = ("none", "embeddings", "encoder", "lower")
 PRECISIONS = ("fp32", "bf16")  # of a training step's matrix products (``learning``)
+INITS = ("pretrained", "random")
+MAX_MISSION_CHARS = 500  # MiniLM reads 512 subwords at most
+CONFIDENCE_SAMPLES = 200
+MIN_CONFIDENCE = 0.8  # refuse a reading that fewer sampled readings share
 
 
 def native_bf16() -> bool:
     """Whether this machine's CPU multiplies bfloat16 matrices in hardware (AVX512-BF16 or
-    AMX). Without it oneDNN emulates them: on an AVX2-only EPYC a bf16 control step took 3.4x
-    an fp32 one and a pretraining step 21x; on the machine of 2026-12-22's first measurements
-    (its CPU not recorded) 0.8x and 0.5x (benchmarks/RESULTS.md)."""
+    AMX). Without it oneDNN emulates them: on an AVX2-only EPYC a bf16 control step took
+    3.4-4.5x an fp32 one and a pretraining step 21x; on the machine of 2026-12-22's first
+    measurements (its CPU not recorded) 0.8x and 0.5x (benchmarks/RESULTS.md)."""
     cpu = getattr(torch, "cpu", None)
     try:
         return bool(cpu._is_avx512_bf16_supported() or cpu._is_amx_tile_supported())
@@ -51,10 +55,6 @@ def default_precision() -> str:
     """The faster precision of a training step on this machine's CPU: bf16 where it is native,
     else fp32 (a study records the one it ran, and resumes only at it)."""
     return "bf16" if native_bf16() else "fp32"
-INITS = ("pretrained", "random")
-MAX_MISSION_CHARS = 500  # MiniLM reads 512 subwords at most
-CONFIDENCE_SAMPLES = 200
-MIN_CONFIDENCE = 0.8  # refuse a reading that fewer sampled readings share
 
 
 class TranslatorError(ValueError):
