@@ -164,40 +164,37 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
 PRETRAINED_KEY = "pretrained_sha256"  # in a folder's config.json: the weights trials start from
 
 
-def pretrained_identity(config: SerialConfig) -> str | None:
-    """The SHA-256 of the pretrained weights a configuration fine-tunes from (None: none), of
-    the tensors (``storage.tensors_sha256``). A `pretrain` folder made again holds the same
-    weights only on the same corpus: the docstrings of the packages installed, which change
-    with their versions."""
+def pretrained_identities(config: SerialConfig) -> tuple[str, str] | None:
+    """The SHA-256s of the pretrained weights a configuration fine-tunes from (None: none):
+    of the tensors (``storage.tensors_sha256``), the identity, and of the file, which folders
+    made before 2026-12-22 recorded. A `pretrain` folder made again holds the same weights
+    only on the same corpus: the docstrings of the packages installed, which change with
+    their versions."""
     folder = getattr(config.translator, "pretraining", "") or ""
     if not folder:
         return None
     version = storage.read_version(folder, "pretrained model")
-    return storage.tensors_sha256(storage.verified(version, "model.safetensors"))
-
-
-def _file_identity(config: SerialConfig) -> str | None:
-    """The checksum of the weights' file, which folders made before 2026-12-22 recorded."""
-    folder = getattr(config.translator, "pretraining", "") or ""
-    return storage.read_version(folder, "pretrained model")[1]["files"]["model.safetensors"] \
-        if folder else None
+    return (storage.tensors_sha256(storage.verified(version, "model.safetensors")),
+            version[1]["files"]["model.safetensors"])
 
 
 def check_config(config: SerialConfig, out: str) -> None:
     """Refuse a folder that holds trials of another configuration (``records.check_setting``)
     or fine-tuned from other pretrained weights; then write the folder's config.json."""
     path = os.path.join(out, "config.json")
-    identity = pretrained_identity(config)
+    identities = pretrained_identities(config)
+    identity = identities[0] if identities else None
     if os.path.exists(path):
         saved = storage.read_json(path)
         check_setting(out, {k: v for k, v in saved.items() if k != PRETRAINED_KEY},
                       dataclasses.asdict(config))
         theirs = saved.get(PRETRAINED_KEY, identity)  # a folder from before the key: unknown
-        if load_trials(out) and theirs not in (identity, _file_identity(config)):
-            raise ValueError(f"{out} holds trials fine-tuned from other pretrained weights "
-                             f"(sha256 {str(theirs)[:12]}, now {str(identity)[:12]}); choose "
-                             "another --out")
-        identity = theirs if load_trials(out) else identity  # as its trials recorded it
+        if load_trials(out):
+            if theirs not in (identities or (None,)):
+                raise ValueError(f"{out} holds trials fine-tuned from other pretrained "
+                                 f"weights (sha256 {str(theirs)[:12]}, now {str(identity)[:12]})"
+                                 "; choose another --out")
+            identity = theirs  # as its trials recorded it
     storage.write_json(path, {**dataclasses.asdict(config), PRETRAINED_KEY: identity})
 
 
