@@ -8,8 +8,10 @@ right) could be calibrated to refuse the wrong readings.
 
 Writes under --out: reading.csv (a row per translator), by_form.csv, missions.csv (a row per
 translator and mission: the reading, its agreement, right or not, refused or not, what the
-refusal named) and calibration.csv. Calibration: the missions split by wording (a mission
-with its colour and type words blanked; 87 wordings), even-numbered wordings to calibrate,
+refusal named), calibration.csv and other_sets.csv (right, refused and wrong as ``follow``
+acts, on BabyAI's wording, other wordings, synonyms, the 144 extended held-out missions and
+the 80 missions in time). Calibration: the missions split by wording (a mission with its
+colour and type words blanked; 87 wordings), even-numbered wordings to calibrate,
 odd to test; on the calibration half the lowest agreement threshold at which at most 0.5% of
 missions are read wrongly and acted on, then both halves at that threshold, and the
 reliability of agreement in five bins (share right of the readings in each). Prints the
@@ -71,6 +73,34 @@ def reading_record(translator, mission: dict) -> dict:
             "reading": text, "reading_right": right, "agreement": round(agreement, 4),
             "untrained_doubt": round(doubt, 6), "outcome": result,
             "refusal": said if result == "refused" else ""}
+
+
+def other_sets(translator, limit: int | None = None) -> dict[str, collections.Counter]:
+    """Outcomes on the sets read before free wording, as ``follow`` would act on them: BabyAI's
+    18, the 54 in other wordings, the 14 with synonyms (``algebra.reading_sets``), the 144
+    extended held-out (``algebra.extended_evaluation``) and the 80 missions in time
+    (``sequences.sequence_evaluation``, each stage read after ``split_stages``)."""
+    from goalgebra.core.algebra import NUM_GOALS, extended_evaluation, reading_sets
+    from goalgebra.core.sequences import sequence_evaluation, sequence_masks, split_stages
+
+    def kinds(task) -> set[str]:
+        return {goal_name(g) for g in goal_indices(task)}
+    sets = {name: [(m, [kinds(t)]) for m, t in zip(*pair, strict=True)]
+            for name, pair in reading_sets().items()}
+    sets["extended_held_out"] = [(m, [kinds(t)]) for *_, m, t in extended_evaluation()]
+    sets["in_time"] = [(m, [{goal_name(g) for g in range(NUM_GOALS) if mask >> g & 1}
+                            for mask in sequence_masks(t)]) for _, m, t in sequence_evaluation()]
+    out = {}
+    for name, missions in sets.items():
+        counts = collections.Counter()
+        for mission, truths in missions[:limit]:
+            stages = split_stages(mission) if name == "in_time" else [mission]
+            results = [outcome(translator, stage, truth)[0] if len(stages) == len(truths)
+                       else "wrong" for stage, truth in zip(stages, truths, strict=False)]
+            counts["refused" if "refused" in results else "wrong" if "wrong" in results
+                   else "right"] += 1
+        out[name] = counts
+    return out
 
 
 def untrained_doubt(translator, mission: str) -> float:
@@ -138,7 +168,7 @@ def main() -> None:
     args = ap.parse_args()
     from goalgebra.translators.models import load_translator
 
-    rows, by_form, per_mission, calibrated = [], [], [], []
+    rows, by_form, per_mission, calibrated, others = [], [], [], [], []
     missions = load_set()[:args.limit]
     templates = template_numbers(missions)
     for folder in args.translators:
@@ -159,6 +189,10 @@ def main() -> None:
                      **{k: c[k] for k in ("right", "refused", "wrong")}}
                     for f, c in forms.items()]
         per_mission += [{"translator": folder, **r} for r in records]
+        for name, c in other_sets(translator, args.limit).items():
+            others.append({"translator": folder, "set": name, "missions": sum(c.values()),
+                           **{k: c[k] for k in ("right", "refused", "wrong")}})
+            print(f"  {name}: " + ", ".join(f"{k} {c[k]}" for k in ("right", "refused", "wrong")))
         threshold, split, bins = calibration(records, templates)
         calibrated += [{"translator": folder, "table": "split", **{k: row.get(k, "") for k in (
             "half", "threshold", "missions", "right", "wrong_acted_on")}} for row in split]
@@ -178,7 +212,8 @@ def main() -> None:
                       f"{row['wrong_acted_on']:.3f}" for row in split))
     os.makedirs(args.out, exist_ok=True)
     for name, table in (("reading.csv", rows), ("by_form.csv", by_form),
-                        ("missions.csv", per_mission), ("calibration.csv", calibrated)):
+                        ("missions.csv", per_mission), ("calibration.csv", calibrated),
+                        ("other_sets.csv", others)):
         storage.write_with(os.path.join(args.out, name), lambda tmp, t=table: _csv(tmp, t))
 
 

@@ -1,6 +1,7 @@
 """Every script under benchmarks/ runs, on a tiny budget, against today's code: a benchmark
 that no longer runs would leave RESULTS.md's commands unrepeatable."""
 
+import csv
 import subprocess
 import sys
 from pathlib import Path
@@ -34,7 +35,7 @@ def test_the_record_readers_run_on_a_reproduce_folder():
 
 
 def test_the_hand_made_mutants_still_apply():
-    assert "all 91 mutants apply" in script("mutate_by_hand.py", "--check")
+    assert "all 95 mutants apply" in script("mutate_by_hand.py", "--check")
 
 
 @pytest.mark.slow
@@ -72,6 +73,13 @@ def test_the_study_scripts_run(tiny_values, tmp_path):
     assert "| learned (d1-s0) | lookahead | 1 |" in (tmp_path / "seq" / "SEQUENCES.md").read_text()
     script("free_wording_study.py", model, "--limit", "20", "--out", str(tmp_path / "free"))
     assert (tmp_path / "free" / "by_form.csv").exists()
+    with open(tmp_path / "free" / "other_sets.csv") as f:
+        sets = {r["set"]: r for r in csv.DictReader(f)}
+    assert set(sets) == {"zero_shot", "other_wordings", "synonyms", "extended_held_out",
+                         "in_time"}
+    assert sets["zero_shot"]["missions"] == "18" and sets["in_time"]["missions"] == "20"
+    assert all(sum(int(r[k]) for k in ("right", "refused", "wrong")) == int(r["missions"])
+               for r in sets.values())
 
 
 def test_the_free_wording_set_is_what_its_script_writes(tmp_path):

@@ -257,3 +257,39 @@ def test_a_bf16_step_with_env_feedback_rolls_out_learned_values_at_their_own_pre
     assert train_step(tr, make_optimizer(tr, config), MISSION, TRUTH, values, config,
                       np.random.default_rng(0), torch.Generator().manual_seed(0), rooms)
     assert rooms.env_steps > 0
+
+
+def test_a_word_every_sample_reads_alike_keeps_its_role_under_the_extended_preset():
+    """In exact arithmetic a word whose role is the same in all of a step's samples gets no
+    gradient from REINFORCE (its advantages sum to zero); Adam at its usual epsilon scales the
+    rounding left over up to steps of ~lr, and an entropy bonus moves every word's role by
+    ~lr a step. The extended preset's settings hold such a word (here "green", read as green
+    in every sample) still; the usual epsilon does not (the contrast shows the test can fail)."""
+    import dataclasses
+
+    import numpy as np
+
+    from goalgebra.core.rollout import RoomBatch
+    from goalgebra.experiments.serial import PRESETS
+    from goalgebra.translators.models import build_translator
+    from goalgebra.translators.phrase import LEXICON_GAIN, PhraseConfig
+
+    mission, truth = "pick up any ball except a green one", "pickup_ball and not pickup_green"
+    preset = PRESETS["extended"].finetune
+
+    def moved(config: FinetuneConfig) -> float:
+        torch.manual_seed(0)
+        tr = build_translator(PhraseConfig())
+        optimizer = make_optimizer(tr, config)
+        green = tr.tokenizer.convert_tokens_to_ids("green")
+        before = tr.model.lexicon.weight[green].detach().clone()
+        rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
+        updates = sum(train_step(tr, optimizer, mission, truth, ExactValues(), config, rng, gen,
+                                 RoomBatch(1)) for _ in range(20))
+        assert updates >= 15  # "except" is in doubt: most steps' rewards differ
+        return float((tr.model.lexicon.weight[green].detach() - before).abs().max()) * LEXICON_GAIN
+
+    assert preset.entropy_bonus == 0 and preset.adam_eps == 1e-5
+    assert moved(preset) < 0.02  # logits, in 20 updates
+    assert moved(dataclasses.replace(preset, adam_eps=1e-8)) > 0.1
+    assert moved(dataclasses.replace(preset, entropy_bonus=0.05)) > 1.0

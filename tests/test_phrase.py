@@ -12,9 +12,12 @@ from goalgebra.core.algebra import (
     EXTENDED_FORMS,
     EXTENDED_TRAINING,
     EXTENDED_WORDINGS,
+    PARAPHRASE_TRAINING,
+    PRIMITIVES,
     equivalent,
     extended_evaluation,
     goal_mask,
+    mission_words,
     parse,
     parse_mission,
     reading_sets,
@@ -64,6 +67,14 @@ R = {name.removeprefix("pickup_"): i for i, name in enumerate(ROLES)}
     ([BREAK, SKIP, SKIP, SKIP, NOT, BREAK, R["key"], SKIP, BREAK, R["box"]], "pickup_ball"),
     # "grab a key that is yellow": a colour no type follows qualifies the noun before it
     ([SKIP, BREAK, R["key"], SKIP, SKIP, R["yellow"]], "pickup_yellow and pickup_key"),
+    # "either a grey or a red key": a phrase of colours alone takes the next one's noun
+    ([SKIP, BREAK, R["grey"], SKIP, BREAK, R["red"], R["key"]],
+     "(pickup_grey or pickup_red) and pickup_key"),
+    # ... only when a break opened it: "something red or a blue key"
+    ([SKIP, SKIP, SKIP, R["red"], SKIP, BREAK, R["blue"], R["key"]],
+     "pickup_red or pickup_blue and pickup_key"),
+    # ... and when the next phrase names a colour too: "a red or a key"
+    ([BREAK, R["red"], SKIP, BREAK, R["key"]], "pickup_red or pickup_key"),
     # "a purple object", and a mission naming nothing (any object)
     ([BREAK, R["purple"], SKIP], "pickup_purple"),
     ([SKIP, SKIP], "pickup_box or pickup_ball or pickup_key"),
@@ -281,3 +292,25 @@ def test_fine_tuning_learns_the_reading_that_negates_with_fewest_words(encoder):
     with_cost = [p_is_not[0.02, s] for s in range(4)]
     without = [p_is_not[0.0, s] for s in range(4)]
     assert max(with_cost) < 0.3 and sum(with_cost) < sum(without) - 0.6, p_is_not
+
+
+def test_the_paraphrases_trained_on_are_held_out_of_the_evaluation_and_readable():
+    """Their goal sets are none of ``extended_evaluation``'s; each names exactly the colours
+    and types of its task (written by hand); and some reading of its words' roles gives its
+    task: articles break or are skipped, other words not named for a primitive read as not or
+    are skipped (all such readings tried)."""
+    import itertools
+
+    held_out = {goal_mask(t) for *_, t in extended_evaluation()}
+    primitive = {p.removeprefix("pickup_"): ROLES.index(p) for p in PRIMITIVES}
+    assert len(PARAPHRASE_TRAINING) == 18
+    for mission, task in PARAPHRASE_TRAINING:
+        assert goal_mask(task) not in held_out, mission
+        words = mission_words(mission)
+        assert {w for w in words if w in primitive} == \
+            {w.removeprefix("pickup_") for w in task.replace("(", " ").replace(")", " ").split()
+             if w.startswith("pickup_")}, mission
+        options = [[primitive[w]] if w in primitive else [BREAK, SKIP]
+                   if w in ("a", "an", "the") else [NOT, SKIP] for w in words]
+        assert any(goal_mask(read_roles(list(r))) == goal_mask(task)
+                   for r in itertools.product(*options)), mission

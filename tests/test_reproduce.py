@@ -26,6 +26,7 @@ def test_the_presets_hold_the_documented_settings():
     extended = by_name["extended-pretrained-logic-d1"].config
     assert extended.translator.design == "phrase" and extended.trials == 5
     assert extended.extended_tasks == 6 and extended.read_extended
+    assert extended.paraphrase_tasks == 18 and extended.rehearsal
     assert by_name["best-pretrained-env-d4"].values == "d4"  # env feedback: learned values
     assert by_name["control-random-logic-d1"].values == "exact"  # logic needs none
     control = by_name["control-pretrained-env-d1"].config

@@ -30,6 +30,10 @@ def test_presets_hold_the_documented_settings():
     f = paper.finetune
     assert (f.check_every, f.solved_by, f.check_episodes, f.solved_successes, f.lr) == \
         (100, "rollouts", 100, 95, 1e-4)
+    extended = PRESETS["extended"]
+    assert (extended.paraphrase_tasks, extended.rehearsal, extended.finetune.entropy_bonus,
+            extended.finetune.adam_eps, extended.finetune.solved_confidence) == \
+        (18, True, 0.0, 1e-5, 0.9)
 
 
 @pytest.mark.slow
@@ -67,6 +71,20 @@ def test_one_task_learned_with_the_best_preset_reads_every_mission(tmp_path):
     assert record["env_steps"] == [0, 0] and record["updates"][1] == 0
     back, meta = load_translator(str(tmp_path / "trial-0"))
     assert back.distinct and meta["config"]["coverage"] == 5.0
+
+
+def test_a_series_of_the_whole_language_learns_the_paraphrases_after_the_extended_tasks(
+        tmp_path):
+    from goalgebra.core.algebra import EXTENDED_TRAINING, PARAPHRASE_TRAINING
+
+    config = dataclasses.replace(PRESETS["extended"], trials=1, tasks=1, extended_tasks=1,
+                                 paraphrase_tasks=2, read_extended=False)
+    record = run_serial(config, str(tmp_path), ExactValues(), **QUIET)[0]
+    assert record["order"][1:] == [EXTENDED_TRAINING[0][0]] + \
+        [task for _, task in PARAPHRASE_TRAINING[:2]]
+    assert all(record["solved"]) and len(record["steps"]) == 4
+    with pytest.raises(ValueError, match="at most 18"):
+        SerialConfig(paraphrase_tasks=19)
 
 
 @pytest.mark.slow

@@ -545,6 +545,37 @@ EXTENDED_TRAINING: tuple[tuple[str, str], ...] = (
 """The extended tasks a series may learn after the conjunctions, as (task, wording): one or
 two of each form; ``extended_evaluation`` holds out every goal set they use."""
 
+PARAPHRASE_TRAINING: tuple[tuple[str, str], ...] = (
+    # the words of exclusion, relative clauses and "any object" most used in English
+    ("pick up any ball except a green one", "pickup_ball and not pickup_green"),
+    ("pick up anything except a box", "not pickup_box"),
+    ("pick up a key that is green or purple", "pickup_key and (pickup_green or pickup_purple)"),
+    ("pick up something that is a ball or a key", "pickup_ball or pickup_key"),
+    ("pick up anything grey except a box", "pickup_grey and not pickup_box"),
+    ("pick up either the red box or the green key",
+     "pickup_red and pickup_box or pickup_green and pickup_key"),
+    ("pick up a box that is blue", "pickup_blue and pickup_box"),
+    # more exclusion words, the colour after the noun, politeness and filler
+    ("pick up a key other than a red one", "pickup_key and not pickup_red"),
+    ("pick up anything but a ball", "not pickup_ball"),
+    ("pick up a blue thing apart from a key", "pickup_blue and not pickup_key"),
+    ("pick up a non-purple box", "pickup_box and not pickup_purple"),
+    ("pick up the ball which is grey", "pickup_grey and pickup_ball"),
+    ("please pick up a purple key, thanks", "pickup_purple and pickup_key"),
+    ("could you get me a yellow ball?", "pickup_yellow and pickup_ball"),
+    ("pick up an item that isn't a ball", "not pickup_ball"),
+    ("pick up a key of any colour but blue", "pickup_key and not pickup_blue"),
+    ("pick up whatever is purple", "pickup_purple"),
+    ("go and grab a box in red", "pickup_red and pickup_box"),
+)
+"""Missions in other people's wording, as (mission, task), that a series may learn after the
+extended tasks (``SerialConfig.paraphrase_tasks``): the first 7 teach the commonest words of
+exclusion ("except"), relative clauses and "any object", the rest other exclusion words
+("other than", "but", "apart from", "non-"), "which", politeness and filler. Written after the
+public free-wording set (benchmarks/data/free_wording.csv) and knowing its forms, so that set
+measures new goal sets and new combinations of these words, not new words; none of their goal
+sets is one of ``extended_evaluation``'s."""
+
 EXTENDED_FORMS = ("negated colour", "negated type", "colour disjunction", "type disjunction",
                   "object / any", "two phrases")
 EXTENDED_WORDINGS = ("describe", "grab", "any")

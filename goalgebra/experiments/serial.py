@@ -30,6 +30,7 @@ from goalgebra import storage
 from goalgebra.core.algebra import (
     CONJUNCTIONS,
     EXTENDED_TRAINING,
+    PARAPHRASE_TRAINING,
     equivalent,
     extended_evaluation,
     mission_of,
@@ -60,6 +61,9 @@ class SerialConfig:
     extended_tasks: int = setting(len(EXTENDED_TRAINING), "with a translator of the whole "
                                   "language: extended missions learned after the conjunctions",
                                   minimum=0)
+    paraphrase_tasks: int = setting(0, "with a translator of the whole language: missions in "
+                                    "other people's wording learned after the extended ones "
+                                    "(algebra.PARAPHRASE_TRAINING)", minimum=0)
     read_extended: bool = setting(False, "read the 144 held-out extended missions after each "
                                          "task")
     rehearsal: bool = setting(False, "each step also trains on one earlier task")
@@ -72,6 +76,9 @@ class SerialConfig:
         if self.extended_tasks > len(EXTENDED_TRAINING):
             raise ValueError("setting 'extended_tasks' must be at most "
                              f"{len(EXTENDED_TRAINING)}")
+        if self.paraphrase_tasks > len(PARAPHRASE_TRAINING):
+            raise ValueError("setting 'paraphrase_tasks' must be at most "
+                             f"{len(PARAPHRASE_TRAINING)}")
 
 
 PRESETS: dict[str, SerialConfig] = {
@@ -84,11 +91,17 @@ PRESETS: dict[str, SerialConfig] = {
         finetune=FinetuneConfig(lr=1e-4, entropy_bonus=0.01, check_every=100,
                                 solved_by="rollouts", check_episodes=CHECK_EPISODES,
                                 max_steps=300)),
-    # The whole language: the phrase translator, the 18 conjunctions then 6 extended missions.
-    # Solved needs the reading to be sure (90% of sampled readings agree), which teaches the
-    # words that only structure a mission ("pick", "the", "that is") to be skipped.
+    # The whole language: the phrase translator, the 18 conjunctions, 6 extended missions,
+    # then 18 in other people's wording. Solved needs the reading to be sure (90% of sampled
+    # readings agree), which teaches the words that only structure a mission ("pick", "the",
+    # "that is") to be skipped. No entropy bonus, each step rehearses an earlier task, and
+    # Adam's epsilon sits above float noise: with Adam, the entropy bonus and the rounding of
+    # zero-mean advantages both moved the roles of words read right in every sample by ~lr a
+    # step ("yellow" read as green or blue after 42 tasks), measured in benchmarks/RESULTS.md.
     "extended": SerialConfig(translator=PhraseConfig(), read_extended=True,
-                             finetune=FinetuneConfig(solved_confidence=0.9)),
+                             paraphrase_tasks=len(PARAPHRASE_TRAINING), rehearsal=True,
+                             finetune=FinetuneConfig(solved_confidence=0.9, entropy_bonus=0.0,
+                                                     adam_eps=1e-5)),
 }
 
 
@@ -123,6 +136,7 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
     series = [(mission_of(t), t) for t in order[:config.tasks]]
     if config.translator.grammar != "conjunctive":
         series += [(reword(t, w), t) for t, w in EXTENDED_TRAINING[:config.extended_tasks]]
+        series += list(PARAPHRASE_TRAINING[:config.paraphrase_tasks])
     if config.read_extended:
         held_out = extended_evaluation()
         reads["extended_held_out"] = ([m for _, _, m, _ in held_out], [t for *_, t in held_out])

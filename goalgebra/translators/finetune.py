@@ -55,6 +55,9 @@ class FinetuneConfig:
                           choices=("default", "paper"))
     samples: int = setting(8, "expressions sampled per training step", minimum=1)
     lr: float = setting(3e-3, "AdamW learning rate", above=0)
+    adam_eps: float = setting(1e-8, "AdamW's epsilon: past the float noise of gradients that "
+                                    "are zero in exact arithmetic, which Adam would otherwise "
+                                    "scale up to full steps", above=0)
     entropy_bonus: float = setting(0.05, "weight of the entropy bonus", minimum=0)
     temperature: float = setting(1.0, "sampling temperature", above=0)
     max_steps: int = setting(200, "training steps per task at most", minimum=1)
@@ -230,9 +233,9 @@ def make_optimizer(translator: AlgebraDecoder, config: FinetuneConfig) -> torch.
         "none" if config.update == "paper" else translator.default_frozen
     params = translator.trainable(frozen)
     try:  # the fused kernel is ~6x faster than the per-tensor loop on 37M parameters
-        return torch.optim.AdamW(params, lr=config.lr, fused=True)
+        return torch.optim.AdamW(params, lr=config.lr, eps=config.adam_eps, fused=True)
     except (RuntimeError, ValueError):
-        return torch.optim.AdamW(params, lr=config.lr)
+        return torch.optim.AdamW(params, lr=config.lr, eps=config.adam_eps)
 
 
 def finetune_and_save(translator_config: TranslatorConfig, config: FinetuneConfig, mission: str,

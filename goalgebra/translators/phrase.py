@@ -33,10 +33,11 @@ A mission is refused (``check_readable``) when a word is unknown to the pretrain
 (split into pieces, or its unknown token: "chartreuse") or when fewer than ``min_confidence`` of the
 readings sampled from the role distributions have the goal set of the likeliest one ("pick
 up the orange ball": orange is about as near yellow as red and purple): a reading that rests
-on a guess is not acted on. A word that no training mission held ("except", never in
-``algebra.describe``'s wording) has only its embedding to give it a role, and that prior is
-confident where it is wrong ("except" skipped, p 0.97): a mission is refused too when such a
-word has at least ``untrained_doubt`` probability of a role that changes the goal set read. The
+on a guess is not acted on. A word that no training mission held (in a series of the
+``extended`` preset, "except" was one until ``algebra.PARAPHRASE_TRAINING``) has only its
+embedding to give it a role, and that prior is confident where it is wrong ("except" skipped,
+p 0.97): a mission is refused too when such a word has at least ``untrained_doubt``
+probability of a role that changes the goal set read. The
 words trained on are kept with the translator (``trained_words``, token ids; ``None`` for a
 translator saved before they were: then this check is off).
 """
@@ -168,13 +169,19 @@ def read_roles(roles: list[int]) -> str:
     holds one kind of word: a type after excluded colours, or a colour after an excluded type,
     ends it ("a non-red box" excludes red, not boxes); and a break inside one goes on
     excluding when all the words up to the next break name that kind ("not a key or a box",
-    but "not red or a blue key" starts a phrase)."""
+    but "not red or a blue key" starts a phrase). A phrase that a break opens and that names
+    colours alone takes the types of the next phrase when that one names a colour and a type:
+    English leaves the noun out of the first ("a grey or a red key"), though "a grey thing or a
+    red key", whose "thing" has no role, then reads as grey or red keys too."""
     phrases, phrase, excluding, due = [], ([], [], [], []), False, False
     excluded_colours: bool | None = None  # the kind the current exclusion holds, once named
+    opened: list[bool] = []  # of each phrase closed: whether a break opened it
+    opened_by_break = False
 
     def close():
         if any(phrase):
-            phrases.append(_phrase_expr(*phrase))
+            phrases.append(phrase)
+            opened.append(opened_by_break)
 
     def kinds_up_to_break(start: int) -> list[bool]:
         """Whether each primitive word from ``start`` to the next break or not is a colour."""
@@ -195,7 +202,7 @@ def read_roles(roles: list[int]) -> str:
             continue
         if r == BREAK and not due:
             close()
-            phrase, excluding = ([], [], [], []), False
+            phrase, excluding, opened_by_break = ([], [], [], []), False, True
         elif r == NOT:
             excluding = due = True
             excluded_colours = None
@@ -207,7 +214,7 @@ def read_roles(roles: list[int]) -> str:
             if colour and phrase[1] and not excluding and \
                     not all(kinds_up_to_break(i + 1)):
                 close()
-                phrase = ([], [], [], [])
+                phrase, opened_by_break = ([], [], [], []), False
             slot = (2 if colour else 3) if excluding else (0 if colour else 1)
             if word not in phrase[slot]:
                 phrase[slot].append(word)
@@ -215,7 +222,12 @@ def read_roles(roles: list[int]) -> str:
                 excluded_colours = colour
             due = False
     close()
-    return str(disjunction(*phrases)) if phrases else str(_phrase_expr([], [], [], []))
+    for k in range(len(phrases) - 1):
+        colours_alone = phrases[k][0] and not any(phrases[k][1:])
+        if opened[k] and colours_alone and phrases[k + 1][0] and phrases[k + 1][1]:
+            phrases[k] = (phrases[k][0], list(phrases[k + 1][1]), [], [])
+    exprs = [_phrase_expr(*p) for p in phrases]
+    return str(disjunction(*exprs)) if exprs else str(_phrase_expr([], [], [], []))
 
 
 def _phrase_expr(colors: list[str], types: list[str], not_colors: list[str],
