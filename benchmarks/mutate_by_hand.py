@@ -37,6 +37,8 @@ T_PLANS = ["tests/test_cli_smoke.py::test_reproduce_with_every_preset_plans_and_
 PHRASE = "goalgebra/translators/phrase.py"
 T_PHRASE = ["tests/test_phrase.py::test_a_word_no_training_mission_held_is_trusted_only_where_"
             "the_reading_cannot_turn_on_it"]
+T_TOGETHER = ["tests/test_seq2seq.py::test_missions_read_together_score_and_read_as_each_"
+              "alone"]
 T_NOTED = ["tests/test_finetune.py::test_the_words_of_a_mission_read_right_at_once_are_noted"]
 DECODING = "goalgebra/translators/decoding.py"
 T_WEIGHTS = ["tests/test_serial.py::test_a_folder_refuses_trials_from_other_pretrained_"
@@ -277,6 +279,14 @@ MUTANTS = [
      "        series += list(PARAPHRASE_TRAINING[:config.paraphrase_tasks])\n", "",
      ["tests/test_serial.py::test_a_series_of_the_whole_language_learns_the_paraphrases_after_"
       "the_extended_tasks"]),
+    ("seq2seq: missions read together all attend to the first", "goalgebra/translators/seq2seq.py",
+     "hidden, mask = context.hidden[mission_of_row], context.mask[mission_of_row]",
+     "hidden, mask = context.hidden[:1].expand(n_rows, -1, -1), "
+     "context.mask[:1].expand(n_rows, -1)", T_TOGETHER),
+    ("seq2seq: rows of missions read together shared", "goalgebra/translators/seq2seq.py",
+     "ids = (owners[i],) + ids", "ids = (0,) + ids", T_TOGETHER),
+    ("seq2seq: missions read together go on past their end", "goalgebra/translators/seq2seq.py",
+     "live = [i for i in live if seqs[i][-1] != self.end]", "live = live", T_TOGETHER),
     ("a refused folder's differing setting named without its old value",
      "goalgebra/experiments/records.py",
      "theirs, ours = saved.get(key, old), config.get(key, old)",

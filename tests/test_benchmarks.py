@@ -35,7 +35,7 @@ def test_the_record_readers_run_on_a_reproduce_folder():
 
 
 def test_the_hand_made_mutants_still_apply():
-    assert "all 95 mutants apply" in script("mutate_by_hand.py", "--check")
+    assert "all 98 mutants apply" in script("mutate_by_hand.py", "--check")
 
 
 @pytest.mark.slow
@@ -46,6 +46,8 @@ def test_the_speed_benchmarks_run(tiny_values, tmp_path):
         "bench_evaluate.py", "--run", tiny_values, "--episodes", "2", "--repeats", "1",
         "--rooms", "8")
     assert "fused" in script("bench_baseline.py", "--max-steps", "1100", "--repeats", "1")
+    assert '"same_readings": true' in script("bench_readings.py", "--repeats", "1", "--limit",
+                                             "4")
     assert "greedy_translation_s" in script("bench_translator.py", "--seeds", "0", "--settings",
                                             "--out", str(tmp_path / "t.json"))
     assert "MB" in script("translator_checkpoint_size.py")

@@ -187,3 +187,25 @@ def test_the_pretraining_model_starts_from_the_same_weights_for_the_same_seed():
                    for k in random_parts)
     name = "encoder.encoder.layer.0.attention.self.query.weight"  # MiniLM's, for any seed
     assert torch.equal(first.state_dict()[name], other.state_dict()[name])
+
+
+@torch.no_grad()
+@pytest.mark.parametrize("grammar", ["conjunctive", "extended"])
+def test_missions_read_together_score_and_read_as_each_alone(translator, grammar):
+    """A batch of missions of different lengths (the encoder's padding) scored in one pass:
+    every prefix's scores equal those of its mission's own context; and the greedy readings
+    of the 86 missions of ``reading_sets``, decoded together, are those decoded one by one."""
+    from goalgebra.core.algebra import reading_sets
+    from goalgebra.translators.seq2seq import MissionContext
+
+    tr = Seq2SeqTranslator(translator.model, translator.tokenizer,
+                           Seq2SeqConfig(grammar=grammar))
+    missions = [MISSION, "grab the yellow key", "bring me the purple box please"]
+    prefixes = [[], [tr.tokens.index("pickup_red")], [tr.tokens.index("pickup_key")]]
+    together = tr.scores(MissionContext(*tr.encode(missions)), prefixes, owners=[0, 1, 2])
+    for k, (mission, prefix) in enumerate(zip(missions, prefixes, strict=True)):
+        alone = tr.scores(tr.context(mission), [prefix])[0]
+        assert torch.allclose(together[k], alone, atol=1e-5)
+    every = [m for ms, _ in reading_sets().values() for m in ms]
+    assert tr.read_greedy(every) == [tr.sample(m, greedy=True)[0] for m in every]
+    assert tr.read_greedy([]) == []

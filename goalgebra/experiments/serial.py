@@ -107,7 +107,7 @@ PRESETS: dict[str, SerialConfig] = {
 
 def readings(translator: AlgebraDecoder, missions: list[str]) -> list[str]:
     """The greedy expression of each mission."""
-    return [translator.to_text(translator.sample(m, greedy=True)[0]) for m in missions]
+    return [translator.to_text(seq) for seq in translator.read_greedy(missions)]
 
 
 def accuracy(translator: AlgebraDecoder, missions: list[str], truths: list[str],

@@ -267,6 +267,11 @@ class AlgebraDecoder:
         """``n`` sequences of algebra token indices (the end token included when drawn)."""
         return self.sample_scored(mission, n, temperature, greedy, generator)[0]
 
+    @torch.no_grad()
+    def read_greedy(self, missions: list[str]) -> list[list[int]]:
+        """The greedy sequence of each mission (the encoder-decoder decodes them together)."""
+        return [self.sample(m, greedy=True)[0] for m in missions]
+
     def sample_scored(self, mission: str, n: int = 1, temperature: float = 1.0,
                       greedy: bool = False, generator: torch.Generator | None = None
                       ) -> tuple[list[list[int]], torch.Tensor, torch.Tensor]:

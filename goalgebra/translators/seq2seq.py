@@ -178,25 +178,52 @@ class Seq2SeqTranslator(AlgebraDecoder):
         context.ready = {q: scores[i] for i, q in enumerate(queries)}
         return torch.stack([context.ready[k] for k in keys])
 
+    @torch.no_grad()
+    def read_greedy(self, missions: list[str]) -> list[list[int]]:
+        """The greedy sequence of each mission, all missions decoded together: one encoder
+        pass, then one decoder pass a step over every mission still decoding (no key-value
+        cache: the rows are a few subwords long). The per-mission path's readings, up to the
+        rounding of a padded batch."""
+        if not missions:
+            return []
+        hidden, mask = self.encode(missions)
+        context = MissionContext(hidden, mask)
+        seqs: list[list[int]] = [[] for _ in missions]
+        live = list(range(len(missions)))
+        for _ in range(self.max_tokens):
+            if not live:
+                break
+            allowed = [well_formed_next(self.tokens, seqs[i], self.max_tokens, self.distinct)
+                       for i in live] if self.well_formed else None
+            picks = self.scores(context, [seqs[i] for i in live], allowed=allowed,
+                                owners=live).argmax(-1).tolist()
+            for i, t in zip(live, picks, strict=True):
+                seqs[i].append(t)
+            live = [i for i in live if seqs[i][-1] != self.end]
+        return seqs
+
     def scores(self, context: MissionContext, prefixes: list[list[int]], reduce: str = "mean",
-               allowed: list[list[bool]] | None = None) -> torch.Tensor:
+               allowed: list[list[bool]] | None = None, owners: list[int] | None = None
+               ) -> torch.Tensor:
         """Mean (or with ``reduce="sum"`` total) subword log-probability of every algebra
         token after each prefix (algebra token indices so far) of one mission, ``[N, C]``.
         With ``allowed``, only those tokens are scored (the rest -inf), so a prefix after
         which only ``and`` or the end may come (one subword each) needs no trie path. When
         this pass's rows extend the rows of the previous pass on ``context`` (as in decoding,
         step after step), only their new subwords are run, attending over the previous pass's
-        keys and values."""
+        keys and values. ``owners``: a context of several missions, and the one (its batch
+        row) each prefix belongs to; no cache is kept then."""
         v, n_tokens = self.vocab, len(self.vocab.tokens)
-        starts, wanted, rows, row_of = self._rows(prefixes, allowed)
-        cache, past = self._reuse(context, rows, min(starts))
-        width = max(len(r) for r in rows)
+        starts, wanted, rows, row_of = self._rows(prefixes, allowed, owners)
+        lead = 0 if owners is None else 1  # a row's first entry is then its mission
+        cache, past = self._reuse(context, rows, min(starts)) if owners is None else (None, 0)
+        width = max(len(r) for r in rows) - lead
         pad = self.model.config.pad_token_id or 0
         dec = torch.full((len(rows), width - past), pad, dtype=torch.long)
         dec_mask = torch.zeros((len(rows), width), dtype=torch.long)
         for i, r in enumerate(rows):
-            dec[i, :len(r) - past] = torch.tensor(r[past:])
-            dec_mask[i, :len(r)] = 1
+            dec[i, :len(r) - lead - past] = torch.tensor(r[lead + past:])
+            dec_mask[i, :len(r) - lead] = 1
         # The distinct (row, position) pairs whose next-subword distribution some candidate
         # needs; the LM head runs on those alone (a few of every row's positions).
         pairs, flat, cand = {}, [], []
@@ -215,10 +242,16 @@ class Seq2SeqTranslator(AlgebraDecoder):
             lambda _, args: (args[0][where],) + args[1:])
         extra = {} if cache is None else {self._cache_arg: cache, "use_cache": True}
         n_rows = len(rows)
+        if owners is None:
+            hidden = context.hidden.expand(n_rows, -1, -1)
+            mask = context.mask.expand(n_rows, -1)
+        else:
+            mission_of_row = torch.tensor([r[0] for r in rows], device=dev)
+            hidden, mask = context.hidden[mission_of_row], context.mask[mission_of_row]
         try:
             logits = self.model(
-                encoder_outputs=(context.hidden.expand(n_rows, -1, -1),),
-                attention_mask=context.mask.expand(n_rows, -1),
+                encoder_outputs=(hidden,),
+                attention_mask=mask,
                 decoder_input_ids=dec.to(dev),
                 decoder_attention_mask=None if bool(dec_mask.all()) else dec_mask.to(dev),
                 **extra).logits
@@ -235,15 +268,19 @@ class Seq2SeqTranslator(AlgebraDecoder):
             out = out.masked_fill(~torch.tensor(allowed, device=dev), float("-inf"))
         return out
 
-    def _rows(self, prefixes: list[list[int]], allowed: list[list[bool]] | None):
+    def _rows(self, prefixes: list[list[int]], allowed: list[list[bool]] | None,
+              owners: list[int] | None = None):
         """The decoder rows one pass runs: for each prefix, the position whose output predicts
-        its next subword and the tokens wanted; the rows (subword sequences) and, for each
-        (prefix, trie path), the row that holds it."""
+        its next subword and the tokens wanted; the rows (subword sequences; with ``owners``,
+        each led by its prefix's mission) and, for each (prefix, trie path), the row that
+        holds it."""
         v, n_tokens = self.vocab, len(self.vocab.tokens)
         starts, wanted, needs = [], [], {}  # needs[i, path]: the subwords prefix i's path needs
         for i, prefix in enumerate(prefixes):
             ids = (self.start,) + tuple(s for t in prefix for s in v.subwords[t])
             starts.append(len(ids) - 1)  # the position whose output predicts the next subword
+            if owners is not None:
+                ids = (owners[i],) + ids  # rows of different missions are never shared
             wanted.append([c for c in range(n_tokens) if allowed is None or allowed[i][c]])
             paths = sorted({v.path_of[c] for c in wanted[i] if len(v.subwords[c]) > 1})
             for path in paths or [None]:
