@@ -34,8 +34,8 @@ class Greedy:
     def __init__(self, text):
         self.text = text
 
-    def translate(self, mission):
-        return self.text, 1.0
+    def greedy_text(self, mission):
+        return self.text
 
 
 @pytest.mark.parametrize("wins, expected", [(94, False), (95, True), (100, True), (0, False)])

@@ -209,3 +209,5 @@ def test_missions_read_together_score_and_read_as_each_alone(translator, grammar
     every = [m for ms, _ in reading_sets().values() for m in ms]
     assert tr.read_greedy(every) == [tr.sample(m, greedy=True)[0] for m in every]
     assert tr.read_greedy([]) == []
+    assert tr.greedy_text(MISSION) == tr.translate(MISSION)[0] == tr.to_text(
+        tr.read_greedy([MISSION])[0])

@@ -386,6 +386,12 @@ class AlgebraDecoder:
         return repr(mission[:40])
 
     @torch.no_grad()
+    def greedy_text(self, mission: str) -> str:
+        """The greedy expression alone: ``translate`` without the second pass that scores it
+        (a solved check needs only the text; 0.07 against 0.12 s for the encoder-decoder)."""
+        return self.to_text(self.sample(mission, greedy=True)[0])
+
+    @torch.no_grad()
     def translate(self, mission: str) -> tuple[str, float]:
         """The greedy expression and its probability under the algebra-token distribution."""
         seq = self.sample(mission, greedy=True)[0]

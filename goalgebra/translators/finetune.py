@@ -103,7 +103,7 @@ class FinetuneConfig:
 def solved(translator: AlgebraDecoder, mission: str, truth: str | Expr, values: ValueFunctions,
            rooms: RoomBatch, config: FinetuneConfig, seed: int) -> tuple[bool, str, int]:
     """(solved, greedy expression, successes in ``check_episodes`` rollouts)."""
-    text, _ = translator.translate(mission)
+    text = translator.greedy_text(mission)
     try:
         expr = parse(text)
     except AlgebraError:
