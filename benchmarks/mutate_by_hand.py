@@ -269,8 +269,11 @@ MUTANTS = [
      "if opened[k] and colours_alone", "if colours_alone",
      ["tests/test_phrase.py::test_roles_read_as_a_union_of_phrases"]),
     ("phrase: no noun left out (\"a grey or a red key\" as grey or red keys)", PHRASE,
-     "            phrases[k] = (phrases[k][0], list(phrases[k + 1][1]), [], [])\n",
+     "            phrases[k] = (phrases[k][0], list(phrases[k + 1][1]), [], [], [])\n",
      "            pass\n", ["tests/test_phrase.py::test_roles_read_as_a_union_of_phrases"]),
+    ("phrase: a noun phrase after not excluded kind by kind (\"but a red key\")", PHRASE,
+     "if noun and excluded_colours and kinds_at is None:", "if False:",
+     ["tests/test_phrase.py::test_roles_read_as_a_union_of_phrases"]),
     ("finetune: Adam's epsilon left at torch's", FINETUNE,
      "lr=config.lr, eps=config.adam_eps, fused=True)", "lr=config.lr, fused=True)",
      ["tests/test_finetune.py::test_a_word_every_sample_reads_alike_keeps_its_role_under_the_"

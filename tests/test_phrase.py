@@ -75,6 +75,13 @@ R = {name.removeprefix("pickup_"): i for i, name in enumerate(ROLES)}
      "pickup_red or pickup_blue and pickup_key"),
     # ... and when the next phrase names a colour too: "a red or a key"
     ([BREAK, R["red"], SKIP, BREAK, R["key"]], "pickup_red or pickup_key"),
+    # "anything but a red key": a noun phrase after not is excluded whole
+    ([SKIP, NOT, BREAK, R["red"], R["key"]], "not (pickup_red and pickup_key)"),
+    # "a ball or box that is not a red or blue one": ... colours alone, as before
+    ([BREAK, R["ball"], SKIP, R["box"], SKIP, SKIP, NOT, BREAK, R["red"], SKIP, R["blue"], SKIP],
+     "(pickup_ball or pickup_box) and not (pickup_red or pickup_blue)"),
+    # "not red, a key": without a break after not, a type still ends the exclusion
+    ([SKIP, NOT, R["red"], SKIP, R["key"]], "pickup_key and not pickup_red"),
     # "a purple object", and a mission naming nothing (any object)
     ([BREAK, R["purple"], SKIP], "pickup_purple"),
     ([SKIP, SKIP], "pickup_box or pickup_ball or pickup_key"),

@@ -173,8 +173,11 @@ def read_roles(roles: list[int]) -> str:
     colours alone takes the types of the next phrase when that one names a colour and a type:
     English leaves the noun out of the first ("a grey or a red key"), though "a grey thing or a
     red key", whose "thing" has no role, then reads as grey or red keys too."""
-    phrases, phrase, excluding, due = [], ([], [], [], []), False, False
+    phrases, phrase, excluding, due = [], ([], [], [], [], []), False, False
     excluded_colours: bool | None = None  # the kind the current exclusion holds, once named
+    noun = False  # the current exclusion opened with a break: "but a red key", "not a box"
+    added: list[str] = []  # the colours the current exclusion added to the phrase's
+    kinds_at: int | None = None  # where it excludes colours and types together, when it does
     opened: list[bool] = []  # of each phrase closed: whether a break opened it
     opened_by_break = False
 
@@ -202,22 +205,34 @@ def read_roles(roles: list[int]) -> str:
             continue
         if r == BREAK and not due:
             close()
-            phrase, excluding, opened_by_break = ([], [], [], []), False, True
+            phrase, excluding, opened_by_break = ([], [], [], [], []), False, True
         elif r == NOT:
             excluding = due = True
-            excluded_colours = None
+            excluded_colours, noun, added, kinds_at = None, False, [], None
+        elif r == BREAK:  # right after not: what follows is a noun phrase, excluded whole
+            noun = True
         elif r < len(PRIMITIVES):
             word = PRIMITIVES[r].removeprefix("pickup_")
             colour = word in COLORS
             if excluding and excluded_colours is not None and colour != excluded_colours:
-                excluding = False
+                if noun and excluded_colours and kinds_at is None:  # "but a red key"
+                    for w in added:
+                        phrase[2].remove(w)
+                    kinds_at = len(phrase[4])
+                    phrase[4].append((list(added), []))
+                else:
+                    excluding = False
             if colour and phrase[1] and not excluding and \
                     not all(kinds_up_to_break(i + 1)):
                 close()
-                phrase, opened_by_break = ([], [], [], []), False
+                phrase, opened_by_break = ([], [], [], [], []), False
             slot = (2 if colour else 3) if excluding else (0 if colour else 1)
-            if word not in phrase[slot]:
-                phrase[slot].append(word)
+            group = phrase[4][kinds_at][1] if excluding and kinds_at is not None \
+                else phrase[slot]
+            if word not in group:
+                group.append(word)
+                if slot == 2:
+                    added.append(word)
             if excluding:
                 excluded_colours = colour
             due = False
@@ -225,17 +240,18 @@ def read_roles(roles: list[int]) -> str:
     for k in range(len(phrases) - 1):
         colours_alone = phrases[k][0] and not any(phrases[k][1:])
         if opened[k] and colours_alone and phrases[k + 1][0] and phrases[k + 1][1]:
-            phrases[k] = (phrases[k][0], list(phrases[k + 1][1]), [], [])
+            phrases[k] = (phrases[k][0], list(phrases[k + 1][1]), [], [], [])
     exprs = [_phrase_expr(*p) for p in phrases]
-    return str(disjunction(*exprs)) if exprs else str(_phrase_expr([], [], [], []))
+    return str(disjunction(*exprs)) if exprs else str(_phrase_expr([], [], [], [], []))
 
 
 def _phrase_expr(colors: list[str], types: list[str], not_colors: list[str],
-                 not_types: list[str]):
-    parts = [disjunction(*(Prim(f"pickup_{w}") for w in group))
-             for group in (colors, types) if group]
-    parts += [Not(disjunction(*(Prim(f"pickup_{w}") for w in group)))
-              for group in (not_colors, not_types) if group]
+                 not_types: list[str], not_kinds: list[tuple[list[str], list[str]]]):
+    def union(words: list[str]):
+        return disjunction(*(Prim(f"pickup_{w}") for w in words))
+    parts = [union(group) for group in (colors, types) if group]
+    parts += [Not(union(group)) for group in (not_colors, not_types) if group]
+    parts += [Not(conjunction(union(cs), union(ts))) for cs, ts in not_kinds]
     if not parts:
         return disjunction(*(Prim(f"pickup_{t}") for t in TYPES))
     return conjunction(*parts)
