@@ -35,6 +35,7 @@ QNETS, T_QNETS = "goalgebra/values/qnets.py", ["tests/test_qnets.py"]
 REPRODUCE = "goalgebra/experiments/reproduce.py"
 T_PLANS = ["tests/test_cli_smoke.py::test_reproduce_with_every_preset_plans_and_reports"]
 PHRASE = "goalgebra/translators/phrase.py"
+T_AND = "tests/test_phrase.py::test_and_between_two_noun_phrases_is_refused_not_read_as_or"
 T_PHRASE = ["tests/test_phrase.py::test_a_word_no_training_mission_held_is_trusted_only_where_"
             "the_reading_cannot_turn_on_it"]
 T_TOGETHER = ["tests/test_seq2seq.py::test_missions_read_together_score_and_read_as_each_"
@@ -290,6 +291,11 @@ MUTANTS = [
      "ids = (owners[i],) + ids", "ids = (0,) + ids", T_TOGETHER),
     ("seq2seq: missions read together go on past their end", "goalgebra/translators/seq2seq.py",
      "live = [i for i in live if seqs[i][-1] != self.end]", "live = live", T_TOGETHER),
+    ("phrase: an 'and' between two noun phrases acted on as 'or'", PHRASE,
+     "        both = self.joins_two_objects(mission, roles)\n", "        both = None\n",
+     [T_AND]),
+    ("phrase: 'and' taken as joining two objects when one phrase holds both", PHRASE,
+     "both not in (first, second)", "True", [T_AND]),
     ("a refused folder's differing setting named without its old value",
      "goalgebra/experiments/records.py",
      "theirs, ours = saved.get(key, old), config.get(key, old)",

@@ -190,6 +190,29 @@ def test_a_word_no_training_mission_held_is_trusted_only_where_the_reading_canno
     tr.check_readable("please pick up the red ball")
 
 
+@pytest.mark.parametrize("mission, refused", [
+    ("pick up the red ball and the blue key", "'and' in 'pick up the red ball and the blue"),
+    ("pick up a red ball and a key", "'and'"),
+    ("get the green box & a ball", "'&'"),
+    ("go and get the blue ball", None),  # "and" between verbs
+    ("pick up a ball that is red and not blue", None),  # within one phrase
+    ("pick up a red and blue ball", None),  # "and" between colours of one noun
+    ("pick up a key and a key", None),  # one object asked for twice
+])
+def test_and_between_two_noun_phrases_is_refused_not_read_as_or(encoder, mission, refused):
+    """One mission picks up one object, so "A and B" of two objects has no reading; the union
+    of phrases would act on either (found by hand: "the red ball and the blue key" acted on at
+    p 0.34 as red ball or blue key). Which missions ask for two objects: by hand."""
+    tr = PhraseTranslator(*encoder, PhraseConfig(min_confidence=0))
+    tr.trained_words = None
+    if refused is None:
+        tr.check_readable(mission)
+        return
+    with pytest.raises(TranslatorError, match="asks for two objects") as error:
+        tr.check_readable(mission)
+    assert refused in str(error.value) and "\n" not in str(error.value)
+
+
 def test_solved_can_ask_for_a_confident_reading(encoder):
     """With ``solved_confidence`` a task already read right is trained until 90% of sampled
     readings agree; the words it learns to skip carry to the next mission (0 steps)."""

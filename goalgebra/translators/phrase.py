@@ -77,6 +77,7 @@ ROLE_WORDS = {"not": "not", "break": "a"}  # where the operator roles' word vect
 SCORE_SCALE = 20.0  # s: a word's own primitive leads skip by 14 logits, "violet"'s by 1.4
 LEXICON_GAIN = 50.0  # G: Adam moves a weight ~lr a step; 0.15 logits a step at lr 3e-3
 UNTRAINED_DOUBT = 0.01  # set with the free-wording set in view; its calibration: RESULTS.md
+AND_WORDS = frozenset(("and", "&"))  # between two noun phrases: both objects, not either
 
 
 @dataclass(frozen=True)
@@ -354,17 +355,40 @@ class PhraseTranslator(AlgebraDecoder):
                    len(pieces))
         return pieces[start] + "".join(p.removeprefix("##") for p in pieces[start + 1:end])
 
+    def joins_two_objects(self, mission: str, roles: list[int]) -> int | None:
+        """The position of an "and" that the reading ``roles`` takes as joining two noun
+        phrases ("the red ball and the blue key"), if one does: the grammar reads phrases as a
+        union, so without this check the mission would be acted on as either object. Found as
+        an "and" such that the whole reading is the union of what the words before it and
+        those after it read, and neither holds the union whole ("go and get a key", "a ball
+        that is red and not blue" are not: "go" reads as any object)."""
+        pieces = self.tokenizer.convert_ids_to_tokens(self.context(mission).tolist())
+        for t, piece in enumerate(pieces):
+            if piece not in AND_WORDS:
+                continue
+            first, second = goal_mask(read_roles(roles[:t])), goal_mask(read_roles(roles[t + 1:]))
+            both = first | second
+            if goal_mask(read_roles(roles)) == both and both not in (first, second):
+                return t
+        return None
+
     @torch.no_grad()
     def check_readable(self, mission: str) -> None:
         """``AlgebraDecoder.check_readable``, and a mission whose likeliest reading names no
         colour and no type while none of its words names "any object" is incomplete too
-        ("pick up the thing" reads as any object; "pick up" does not)."""
+        ("pick up the thing" reads as any object; "pick up" does not), and one that asks for
+        two objects with "and" (``joins_two_objects``)."""
         super().check_readable(mission)
         roles = self.sample(mission, greedy=True)[0]
         if all(r >= len(PRIMITIVES) for r in roles) and not ANY_OBJECT & set(
                 mission_words(mission)):
             raise TranslatorError(f"{mission[:40]!r} is incomplete: it does not say what to "
                                   "pick up")
+        both = self.joins_two_objects(mission, roles)
+        if both is not None:
+            raise TranslatorError(f"{self._word_at(mission, both)!r} in {mission[:40]!r} asks "
+                                  "for two objects, and one mission picks up one: say 'or' "
+                                  "for either, or 'then' for both in turn")
         untrained = self.untrained_positions(mission)
         if untrained and max(self.doubts(mission)[t] for t in untrained) >= \
                 self.config.untrained_doubt:
