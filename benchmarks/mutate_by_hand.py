@@ -35,6 +35,8 @@ QNETS, T_QNETS = "goalgebra/values/qnets.py", ["tests/test_qnets.py"]
 REPRODUCE = "goalgebra/experiments/reproduce.py"
 T_PLANS = ["tests/test_cli_smoke.py::test_reproduce_with_every_preset_plans_and_reports"]
 PHRASE = "goalgebra/translators/phrase.py"
+T_CONTEXT = ("tests/test_phrase.py::test_the_context_head_adds_a_linear_read_of_each_words_"
+             "contextual_state")
 T_AND = "tests/test_phrase.py::test_and_between_two_noun_phrases_is_refused_not_read_as_or"
 T_PHRASE = ["tests/test_phrase.py::test_a_word_no_training_mission_held_is_trusted_only_where_"
             "the_reading_cannot_turn_on_it"]
@@ -296,6 +298,17 @@ MUTANTS = [
      [T_AND]),
     ("phrase: 'and' taken as joining two objects when one phrase holds both", PHRASE,
      "both not in (first, second)", "True", [T_AND]),
+    ("phrase: the context head left out of the role scores", PHRASE,
+     "            scores = scores + self.context_gain * self.context_head(self.states(ids))\n",
+     "            pass\n", [T_CONTEXT]),
+    ("phrase: contextual states read at their own length", PHRASE,
+     "states = nn.functional.normalize(hidden[0, 1:-1], dim=-1)", "states = hidden[0, 1:-1]",
+     [T_CONTEXT]),
+    ("phrase: contextual states read without [CLS] and [SEP]", PHRASE,
+     "torch.cat([cls, ids, sep])[None]).last_hidden_state", "ids[None]).last_hidden_state",
+     [T_CONTEXT]),
+    ("phrase: contextual states kept across new weights", PHRASE,
+     "        self.kept_states.clear()  # they were read with other weights\n", "", [T_CONTEXT]),
     ("a refused folder's differing setting named without its old value",
      "goalgebra/experiments/records.py",
      "theirs, ours = saved.get(key, old), config.get(key, old)",

@@ -127,6 +127,49 @@ def tiny(tokenizer):
     return PhraseTranslator(bert, tokenizer, PhraseConfig(init="random"))
 
 
+def test_the_context_head_adds_a_linear_read_of_each_words_contextual_state(tiny, tokenizer,
+                                                                             tmp_path):
+    """``context_gain``: role scores plus gain x W (the word's last encoder state between [CLS]
+    and [SEP], at unit length), W zero at first, trained with the lexicon while the encoder
+    stays frozen; the expected scores are computed here from the BERT directly."""
+    from goalgebra.translators.models import load_translator, save_translator
+
+    bert = tiny.model.encoder
+    tr = PhraseTranslator(bert, tokenizer, PhraseConfig(init="random", context_gain=2.0))
+    mission = "pick up a key, just not a red one"
+    torch.testing.assert_close(tr.role_log_probs(mission), tiny.role_log_probs(mission))
+    torch.manual_seed(1)
+    with torch.no_grad():
+        tr.model.context_head.weight.normal_()
+    ids = tokenizer(mission, add_special_tokens=False)["input_ids"]
+    with torch.no_grad():
+        states = bert(input_ids=torch.tensor([[tokenizer.cls_token_id, *ids,
+                                               tokenizer.sep_token_id]])).last_hidden_state
+        unit = states[0, 1:-1] / states[0, 1:-1].norm(dim=-1, keepdim=True)
+        expected = tiny.model(torch.tensor(ids)) + 2.0 * unit @ tr.model.context_head.weight.T
+        torch.testing.assert_close(tr.model(torch.tensor(ids)), expected)
+    comma = tokenizer.convert_tokens_to_ids(",")
+    elsewhere = "please, pick up a key"
+    at = [tr.context(m).tolist().index(comma) for m in (mission, elsewhere)]
+    rows = [tr.role_log_probs(m)[t, NOT:] for m, t in zip((mission, elsewhere), at, strict=True)]
+    assert (rows[0] - rows[1]).abs().max() > 0.5  # one word, two contexts, two readings
+    trainable = tr.trainable("encoder")
+    assert any(p is tr.model.context_head.weight for p in trainable)
+    assert not any(p is q for p in trainable for q in bert.parameters())
+    kept = tr.model.states(torch.tensor(ids))  # frozen now: kept per mission
+    assert tr.model.states(torch.tensor(ids)) is kept
+    before = {k: v.clone() for k, v in tr.model.state_dict().items()}
+    tr.model.load_state_dict({k: v + 0.1 if k.startswith("encoder.") else v
+                              for k, v in before.items()})
+    assert not torch.allclose(tr.model.states(torch.tensor(ids)), kept)
+    tr.model.load_state_dict(before)  # the fixture's BERT, as it was
+    torch.testing.assert_close(tr.model.states(torch.tensor(ids)), kept)
+    folder = str(tmp_path / "context")
+    save_translator(tr, folder, history=[])
+    loaded = load_translator(folder, for_reading=True)[0]
+    torch.testing.assert_close(loaded.role_log_probs(mission), tr.role_log_probs(mission))
+
+
 @given(st.lists(st.sampled_from(["pick", "up", "a", "the", "red", "ball", "not", "or", "any",
                                  "neither", "nor", "key", "object", "that", "is", "grey",
                                  "violet", ","]), min_size=1, max_size=20))

@@ -206,7 +206,7 @@ def load_translator(folder: str, for_reading: bool = False) -> tuple[AlgebraDeco
         config = from_dict(DESIGNS[design], data, "its config")
     except ValueError as error:
         raise TranslatorError(f"{path}/{META} is corrupt: {error}") from None
-    if for_reading and isinstance(config, PhraseConfig):
+    if for_reading and isinstance(config, PhraseConfig) and not config.context_gain:
         translator = _phrase_for_reading(config, path, meta)
         translator.trained_words = _trained_words(meta, path)
         return translator, meta

@@ -26,8 +26,12 @@ never trained on means: "violet" reads as purple and "sphere" as ball before any
 Each word's role is drawn independently, so an expression's log-probability is the sum over
 the words; ``AlgebraDecoder``'s fine-tuning (``finetune.py``) trains it, less a small reward
 for each word read as ``not`` (``not_cost``), so that of readings with the same goal set the
-one that negates with the fewest words is learned. The
-encoder's contextual states are not used: the grammar already says what context would.
+one that negates with the fewest words is learned.
+
+With ``context_gain`` > 0 a word's scores also read its context: plus ``gain * W h_t``, with
+``h_t`` the frozen encoder's last state of the word (unit length) and ``W`` learned from zero,
+so that "," can learn to open a phrase in one mission and not in another. What it costs and
+gains on free wording, side by side with the lexicon alone: RESULTS.md.
 
 A mission is refused (``check_readable``) when a word is unknown to the pretrained tokenizer
 (split into pieces, or its unknown token: "chartreuse") or when fewer than ``min_confidence`` of the
@@ -76,6 +80,7 @@ NOT, BREAK, SKIP = (ROLES.index(r) for r in ("not", "break", "skip"))
 ROLE_WORDS = {"not": "not", "break": "a"}  # where the operator roles' word vectors start
 SCORE_SCALE = 20.0  # s: a word's own primitive leads skip by 14 logits, "violet"'s by 1.4
 LEXICON_GAIN = 50.0  # G: Adam moves a weight ~lr a step; 0.15 logits a step at lr 3e-3
+KEPT_STATES = 4096  # missions whose contextual states are kept (``PhraseNet.states``)
 UNTRAINED_DOUBT = 0.01  # set with the free-wording set in view; its calibration: RESULTS.md
 AND_WORDS = frozenset(("and", "&"))  # between two noun phrases: both objects, not either
 
@@ -99,6 +104,10 @@ class PhraseConfig:
                                     "word it reads as not: of readings of the same goal set, "
                                     "the one that negates with the fewest words is learned",
                               minimum=0)
+    context_gain: float = setting(0.0, "phrase: weight of a learned linear read of the "
+                                       "encoder's contextual state of each word (unit length) "
+                                       "added to its role scores; 0: each word's role from the "
+                                       "word alone", minimum=0)
     untrained_doubt: float = setting(UNTRAINED_DOUBT, "phrase: refuse a mission when a word "
                                      "of it that no training mission held has at least this "
                                      "probability of a role that changes the goal set read",
@@ -116,7 +125,8 @@ class PhraseNet(nn.Module):
     """Role scores for every word of a mission; see the module docstring."""
 
     def __init__(self, encoder: nn.Module, primitive_ids: list[list[int]],
-                 role_word_ids: list[int], config: PhraseConfig):
+                 role_word_ids: list[int], config: PhraseConfig,
+                 ends: tuple[int, int] | None = None):
         super().__init__()
         self.encoder = encoder  # for its word embeddings (and so that it saves whole)
         width = max(len(i) for i in primitive_ids)  # subwords of each primitive's word
@@ -128,12 +138,41 @@ class PhraseNet(nn.Module):
             + [config.not_threshold, config.break_threshold]), persistent=False)
         self.lexicon = nn.Embedding(encoder.config.vocab_size, len(ROLES))
         nn.init.zeros_(self.lexicon.weight)
+        self.context_gain, self.ends = config.context_gain, ends  # ends: [CLS], [SEP]
+        self.kept_states: dict[tuple[int, ...], torch.Tensor] = {}
+        if self.context_gain:  # zero at first: the same roles as without it until trained
+            self.context_head = nn.Linear(encoder.config.hidden_size, len(ROLES), bias=False)
+            nn.init.zeros_(self.context_head.weight)
 
     def get_input_embeddings(self) -> nn.Embedding:
         return self.encoder.get_input_embeddings()
 
     def get_encoder(self) -> nn.Module:
         return self.encoder
+
+    def states(self, ids: torch.Tensor) -> torch.Tensor:
+        """The encoder's last states of the words ``ids`` ``[T]``, read between [CLS] and
+        [SEP] as in its pretraining, at unit length ``[T, d]``. Kept per mission while the
+        encoder is frozen and without dropout: a series reads each evaluation mission after
+        every task, and the encoder pass is ~90% of a reading's time."""
+        grad = any(p.requires_grad for p in self.encoder.parameters())
+        fixed = not grad and not self.encoder.training
+        key = tuple(ids.tolist())
+        if fixed and key in self.kept_states:
+            return self.kept_states[key]
+        cls, sep = (torch.tensor([i], device=ids.device) for i in self.ends)
+        with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
+            hidden = self.encoder(input_ids=torch.cat([cls, ids, sep])[None]).last_hidden_state
+        states = nn.functional.normalize(hidden[0, 1:-1], dim=-1)
+        if fixed:
+            if len(self.kept_states) >= KEPT_STATES:
+                self.kept_states.clear()
+            self.kept_states[key] = states
+        return states
+
+    def load_state_dict(self, *args, **kwargs):
+        self.kept_states.clear()  # they were read with other weights
+        return super().load_state_dict(*args, **kwargs)
 
     def role_vectors(self) -> torch.Tensor:
         """The roles' words ``[11, d]``: each primitive's (the mean of its subwords'
@@ -151,6 +190,8 @@ class PhraseNet(nn.Module):
         match = nn.functional.normalize(words, dim=-1) @ unit.T  # [T, 11]
         prior = nn.functional.pad(SCORE_SCALE * (match - self.threshold), (0, 1))
         scores = prior + LEXICON_GAIN * self.lexicon(ids)
+        if self.context_gain:
+            scores = scores + self.context_gain * self.context_head(self.states(ids))
         # A word reads as a primitive only if its embedding is near that primitive's word:
         # otherwise two words could swap their readings ("nor" as yellow, "yellow" skipped,
         # the same goal set) and the swap would unlearn every other mission with "yellow".
@@ -269,7 +310,8 @@ class PhraseTranslator(AlgebraDecoder):
         ids = [tokenizer(p.removeprefix("pickup_"), add_special_tokens=False)["input_ids"]
                for p in PRIMITIVES]
         anchors = [tokenizer.convert_tokens_to_ids(ROLE_WORDS[r]) for r in ("not", "break")]
-        super().__init__(PhraseNet(encoder, ids, anchors, config), "extended")
+        ends = (tokenizer.cls_token_id, tokenizer.sep_token_id) if config.context_gain else None
+        super().__init__(PhraseNet(encoder, ids, anchors, config, ends), "extended")
         self.tokens, self.end = ROLES, -1  # no end token: one role per word
         self.config, self.tokenizer = config, tokenizer
         self.min_confidence = config.min_confidence
