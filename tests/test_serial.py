@@ -32,8 +32,8 @@ def test_presets_hold_the_documented_settings():
         (100, "rollouts", 100, 95, 1e-4)
     extended = PRESETS["extended"]
     assert (extended.paraphrase_tasks, extended.rehearsal, extended.finetune.entropy_bonus,
-            extended.finetune.adam_eps, extended.finetune.solved_confidence) == \
-        (18, True, 0.0, 1e-5, 0.9)
+            extended.finetune.adam_eps, extended.finetune.solved_confidence,
+            extended.translator.context_gain) == (18, True, 0.0, 1e-5, 0.9, 1.0)
 
 
 @pytest.mark.slow

@@ -98,7 +98,9 @@ PRESETS: dict[str, SerialConfig] = {
     # Adam's epsilon sits above float noise: with Adam, the entropy bonus and the rounding of
     # zero-mean advantages both moved the roles of words read right in every sample by ~lr a
     # step ("yellow" read as green or blue after 42 tasks), measured in benchmarks/RESULTS.md.
-    "extended": SerialConfig(translator=PhraseConfig(), read_extended=True,
+    # Each word's role also reads its context (gain 1): at 3 and 10 it learned "of any colour"
+    # as an exclusion in some trials, at 1 it read right in every trial (RESULTS.md).
+    "extended": SerialConfig(translator=PhraseConfig(context_gain=1.0), read_extended=True,
                              paraphrase_tasks=len(PARAPHRASE_TRAINING), rehearsal=True,
                              finetune=FinetuneConfig(solved_confidence=0.9, entropy_bonus=0.0,
                                                      adam_eps=1e-5)),
