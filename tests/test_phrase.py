@@ -131,7 +131,8 @@ def test_the_context_head_adds_a_linear_read_of_each_words_contextual_state(tiny
                                                                              tmp_path):
     """``context_gain``: role scores plus gain x W (the word's last encoder state between [CLS]
     and [SEP], at unit length), W zero at first, trained with the lexicon while the encoder
-    stays frozen; the expected scores are computed here from the BERT directly."""
+    stays frozen; the expected scores are computed here from the BERT directly, and the
+    translator loaded for reading (its encoder ``ReadingBert``, no transformers) reads alike."""
     from goalgebra.translators.models import load_translator, save_translator
 
     bert = tiny.model.encoder

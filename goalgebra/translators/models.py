@@ -185,9 +185,10 @@ def load_translator(folder: str, for_reading: bool = False) -> tuple[AlgebraDeco
     """A translator saved by ``save_translator`` and its ``translator.json``; every file is
     checked against the version's manifest and every weight for being finite. A folder that
     does not fit gets a TranslatorError (one line). ``for_reading``: a phrase translator is
-    built without its MiniLM encoder, which it reads only the word embeddings of
-    (``WordEmbeddings``): what ``translate`` and ``follow`` need, without importing BERT
-    (~5 of 7 seconds); it cannot be saved."""
+    built without transformers' MiniLM encoder, which it reads only the word embeddings of
+    (``WordEmbeddings``), or with a context head the states of (``ReadingBert``): what
+    ``translate`` and ``follow`` need, without importing transformers (~5 of 7 seconds); it
+    cannot be saved."""
     from safetensors.torch import load_model
 
     try:
@@ -206,7 +207,7 @@ def load_translator(folder: str, for_reading: bool = False) -> tuple[AlgebraDeco
         config = from_dict(DESIGNS[design], data, "its config")
     except ValueError as error:
         raise TranslatorError(f"{path}/{META} is corrupt: {error}") from None
-    if for_reading and isinstance(config, PhraseConfig) and not config.context_gain:
+    if for_reading and isinstance(config, PhraseConfig):
         translator = _phrase_for_reading(config, path, meta)
         translator.trained_words = _trained_words(meta, path)
         return translator, meta
@@ -300,6 +301,60 @@ class WordEmbeddings(nn.Module):
         return self.embeddings.word_embeddings
 
 
+class ReadingBert(WordEmbeddings):
+    """The MiniLM encoder for reading contextual states (a phrase translator with
+    ``context_gain``), under BertModel's names, without transformers: BERT's post-norm layers
+    as written in its paper, in eval mode (no dropout), one unpadded mission at a time."""
+
+    def __init__(self, shape: dict):
+        super().__init__(int(shape["vocab_size"]), int(shape["hidden_size"]))
+        if shape.get("hidden_act", "gelu") != "gelu" or \
+                shape.get("position_embedding_type", "absolute") != "absolute":
+            raise ValueError("not a BERT this reader knows (gelu, absolute positions)")
+        width, inner = int(shape["hidden_size"]), int(shape["intermediate_size"])
+        self.heads, eps = int(shape["num_attention_heads"]), float(shape["layer_norm_eps"])
+        self.config.hidden_size = width
+        e = self.embeddings
+        e.position_embeddings = nn.Embedding(int(shape["max_position_embeddings"]), width)
+        e.token_type_embeddings = nn.Embedding(int(shape["type_vocab_size"]), width)
+        e.LayerNorm = nn.LayerNorm(width, eps=eps)
+
+        def layer() -> nn.Module:
+            m = nn.Module()
+            m.attention = nn.Module()
+            m.attention.self = nn.Module()
+            for name in ("query", "key", "value"):
+                setattr(m.attention.self, name, nn.Linear(width, width))
+            m.attention.output = nn.Module()
+            m.attention.output.dense = nn.Linear(width, width)
+            m.attention.output.LayerNorm = nn.LayerNorm(width, eps=eps)
+            m.intermediate = nn.Module()
+            m.intermediate.dense = nn.Linear(width, inner)
+            m.output = nn.Module()
+            m.output.dense = nn.Linear(inner, width)
+            m.output.LayerNorm = nn.LayerNorm(width, eps=eps)
+            return m
+        self.encoder = nn.Module()
+        self.encoder.layer = nn.ModuleList(layer() for _ in range(int(shape["num_hidden_layers"])))
+        self.eval()
+
+    def forward(self, input_ids: torch.Tensor) -> types.SimpleNamespace:
+        e, (n, t) = self.embeddings, input_ids.shape
+        positions = torch.arange(t, device=input_ids.device)
+        x = e.LayerNorm(e.word_embeddings(input_ids) + e.position_embeddings(positions)
+                        + e.token_type_embeddings.weight[0])
+        for m in self.encoder.layer:
+            a = m.attention.self
+            q, k, v = (f(x).view(n, t, self.heads, -1).transpose(1, 2)
+                       for f in (a.query, a.key, a.value))
+            mixed = nn.functional.scaled_dot_product_attention(q, k, v)
+            mixed = mixed.transpose(1, 2).reshape(n, t, -1)
+            x = m.attention.output.LayerNorm(m.attention.output.dense(mixed) + x)
+            inner = nn.functional.gelu(m.intermediate.dense(x))
+            x = m.output.LayerNorm(m.output.dense(inner) + x)
+        return types.SimpleNamespace(last_hidden_state=x)
+
+
 class FastTokenizer:
     """A saved fast tokenizer (``tokenizer.json``) read by the ``tokenizers`` package, with the
     few calls of transformers' tokenizer that the phrase translator makes."""
@@ -312,6 +367,8 @@ class FastTokenizer:
         self.backend = Tokenizer.from_file(os.path.join(path, "tokenizer.json"))
         settings = storage.read_json(os.path.join(path, "tokenizer_config.json"))
         self.unk_token_id = self.backend.token_to_id(settings.get("unk_token", "[UNK]"))
+        self.cls_token_id = self.backend.token_to_id(settings.get("cls_token", "[CLS]"))
+        self.sep_token_id = self.backend.token_to_id(settings.get("sep_token", "[SEP]"))
 
     def __call__(self, text: str | list[str], add_special_tokens: bool = True):
         if isinstance(text, str):
@@ -348,7 +405,8 @@ def _phrase_for_reading(config: PhraseConfig, path: str, meta: dict) -> PhraseTr
     what = f"the translator in {path}"
     try:
         shape = storage.read_json(os.path.join(path, "config.json"))
-        encoder = WordEmbeddings(int(shape["vocab_size"]), int(shape["hidden_size"]))
+        encoder = ReadingBert(shape) if config.context_gain else \
+            WordEmbeddings(int(shape["vocab_size"]), int(shape["hidden_size"]))
         translator = PhraseTranslator(encoder, FastTokenizer(path), config)
     except Exception as error:  # a missing or corrupt config, tokenizer or settings file
         raise TranslatorError(f"cannot load {what}: {storage.first_line(error)}") from None
