@@ -428,6 +428,7 @@ def _phrase_for_reading(config: PhraseConfig, path: str, meta: dict) -> PhraseTr
                 found.update({k: base.get_tensor(k.removeprefix("encoder."))
                               for k in missing})
         translator.model.load_state_dict(found)
+        encoder.requires_grad_(False)  # read only: its states are then kept per mission
     except TranslatorError:
         raise
     except Exception as error:  # safetensors and torch raise several kinds for a bad file
