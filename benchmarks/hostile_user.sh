@@ -69,6 +69,7 @@ try "  translate, 1,000 words" "$g" translate --model M "$long"
 try "  translate, bytes ff fe" "$g" translate --model M $'\xff\xfe'
 try "  follow, 1,000 words" "$g" follow --model M "$long"
 try "  follow, bytes ff fe" "$g" follow --model M $'\xff\xfe'
+try "  follow, two objects with and" "$g" follow --model M "pick up the red ball and the blue key"
 
 echo "== 5. a translator folder without its tokenizer files"
 rm -rf M5 && cp -r M M5 && rm -f M5/ckpt-*/tokenizer*.json
