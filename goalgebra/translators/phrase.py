@@ -405,12 +405,13 @@ class PhraseTranslator(AlgebraDecoder):
         those after it read, and neither holds the union whole ("go and get a key", "a ball
         that is red and not blue" are not: "go" reads as any object)."""
         pieces = self.tokenizer.convert_ids_to_tokens(self.context(mission).tolist())
+        whole = goal_mask(read_roles(roles))
         for t, piece in enumerate(pieces):
             if piece not in AND_WORDS:
                 continue
             first, second = goal_mask(read_roles(roles[:t])), goal_mask(read_roles(roles[t + 1:]))
             both = first | second
-            if goal_mask(read_roles(roles)) == both and both not in (first, second):
+            if whole == both and both not in (first, second):
                 return t
         return None
 
