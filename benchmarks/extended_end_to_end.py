@@ -16,7 +16,7 @@ import json
 from goalgebra import storage
 from goalgebra.core.algebra import AlgebraError, equivalent, extended_evaluation, parse
 from goalgebra.core.rollout import RoomBatch
-from goalgebra.translators.decoding import TranslatorError
+from goalgebra.translators.missions import TranslatorError
 from goalgebra.translators.models import load_translator
 from goalgebra.values.compose import ComposedPolicy
 from goalgebra.values.dqn_run import values_of

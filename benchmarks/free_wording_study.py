@@ -42,7 +42,7 @@ def load_set(path: str = SET) -> list[dict]:
 
 def outcome(translator, mission: str, truth: set[str]) -> tuple[str, str]:
     """("right" | "refused" | "wrong", the reading or the refusal)."""
-    from goalgebra.translators.decoding import TranslatorError
+    from goalgebra.translators.missions import TranslatorError
 
     try:
         translator.check_readable(mission)
@@ -58,7 +58,7 @@ def outcome(translator, mission: str, truth: set[str]) -> tuple[str, str]:
 def reading_record(translator, mission: dict) -> dict:
     """What the translator makes of one mission, refusal or not: its likeliest reading,
     whether that is right, its agreement, and the current rule's outcome."""
-    from goalgebra.translators.decoding import TranslatorError
+    from goalgebra.translators.missions import TranslatorError
 
     truth = set(mission["truth"].split("; "))
     result, said = outcome(translator, mission["mission"], truth)
@@ -167,12 +167,14 @@ def main() -> None:
     ap.add_argument("--limit", type=int, help="only the first LIMIT missions (a smoke test)")
     args = ap.parse_args()
     from goalgebra.translators.models import load_translator
+    from goalgebra.translators.reading import load_reader
 
     rows, by_form, per_mission, calibrated, others = [], [], [], [], []
     missions = load_set()[:args.limit]
     templates = template_numbers(missions)
     for folder in args.translators:
-        translator, meta = load_translator(folder, for_reading=True)
+        reader = load_reader(folder)  # a phrase translator read as `translate` reads it
+        translator, meta = (reader, reader.meta) if reader else load_translator(folder)
         counts, forms = collections.Counter(), collections.defaultdict(collections.Counter)
         records = [reading_record(translator, m) for m in missions]
         for r in records:

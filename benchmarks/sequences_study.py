@@ -68,7 +68,7 @@ def acting_rows(name: str, values, distractors: int, episodes: int, log,
 
 def read(translator, mission: str):
     """The stages a translator reads, or the reason it refuses."""
-    from goalgebra.translators.decoding import TranslatorError
+    from goalgebra.translators.missions import TranslatorError
 
     try:
         stages = []
@@ -86,8 +86,9 @@ def read(translator, mission: str):
 
 def reading_row(folder: str, episodes: int, log, limit: int | None = None) -> dict:
     from goalgebra.translators.models import load_translator
+    from goalgebra.translators.reading import load_reader
 
-    translator = load_translator(folder, for_reading=True)[0]
+    translator = load_reader(folder) or load_translator(folder)[0]
     values = ExactValues()
     right = refused = wrong = 0
     success = []

@@ -30,6 +30,7 @@ _PUBLIC = {
     "build_translator": "goalgebra.translators.models",
     "load_translator": "goalgebra.translators.models",
     "save_translator": "goalgebra.translators.models",
+    "load_reader": "goalgebra.translators.reading",
 }
 __all__ = sorted(_PUBLIC)
 

@@ -307,9 +307,16 @@ def _print_table(title: str, report: dict, planner: bool = False) -> None:
 
 
 def _load_translator(model: str):
+    """A saved translator to read with: a phrase translator in numpy (no torch to import),
+    any other design as it trains."""
+    from goalgebra.translators.reading import load_reader
+
+    reader = load_reader(model)
+    if reader is not None:
+        return reader
     from goalgebra.translators.models import load_translator
 
-    return load_translator(model, for_reading=True)[0]
+    return load_translator(model)[0]
 
 
 def cmd_follow(args) -> None:

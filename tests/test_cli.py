@@ -110,7 +110,7 @@ def test_follow_and_translate_import_no_training_code():
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                             timeout=120)
     loaded = set(result.stdout.split())
-    assert "goalgebra.values.compose" in loaded and "goalgebra.translators.models" in loaded
+    assert "goalgebra.values.compose" in loaded and "goalgebra.translators.reading" in loaded
     assert not loaded & {"goalgebra.translators.finetune", "goalgebra.values.dqn", "goalgebra.experiments.serial",
                          "goalgebra.experiments.reproduce", "goalgebra.experiments.baseline"}, loaded
 

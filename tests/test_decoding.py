@@ -11,10 +11,9 @@ from goalgebra.translators.decoding import (
     GRAMMARS,
     MAX_TOKENS,
     AlgebraDecoder,
-    TranslatorError,
-    check_mission,
     well_formed_next,
 )
+from goalgebra.translators.missions import TranslatorError, check_mission
 
 
 @pytest.mark.parametrize("distinct", [False, True])

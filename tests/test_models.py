@@ -5,12 +5,14 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
-from goalgebra.translators.decoding import TranslatorError
+from goalgebra.translators.missions import TranslatorError
 from goalgebra.translators.models import load_translator, save_translator
 from goalgebra.translators.pointer import PointerConfig, PointerTranslator
+from goalgebra.translators.reading import PhraseReader, load_reader
 from goalgebra.translators.seq2seq import Seq2SeqConfig, Seq2SeqTranslator
 from tests.conftest import MISSION, cli, one_line_error, refused_here, tiny_bert
 
@@ -44,6 +46,7 @@ def saved(tokenizer, tmp_path):
 def test_a_saved_translator_reads_back_the_same(saved):
     tr, folder = saved
     loaded, meta = load_translator(folder)
+    assert load_reader(folder) is None  # not a phrase translator: read as it trains
     assert loaded.translate(MISSION) == tr.translate(MISSION)
     assert meta["history"] == [{"mission": MISSION}] and meta["config"]["model"] == "tiny-bert"
 
@@ -243,38 +246,40 @@ READ_BACK = ["pick up the red ball", "pick up a ball that is not red", "fetch an
 
 
 def test_a_phrase_translator_loaded_for_reading_reads_as_the_whole_one(phrase_folder):
-    """Without BERT (the word embeddings alone, from the MiniLM file; tokenizers' own reader):
-    the same role log-probabilities, readings, confidences and refusals as the full model."""
-    from goalgebra.translators.models import WordEmbeddings
-
+    """In numpy (the word embeddings alone, from the MiniLM file; tokenizers' own reader):
+    the same role probabilities to float rounding, and the same readings, confidences and
+    refusals as the model that trains."""
     full, _ = load_translator(phrase_folder)
-    light, _ = load_translator(phrase_folder, for_reading=True)
-    assert isinstance(light.model.encoder, WordEmbeddings)
+    reader = load_reader(phrase_folder)
+    assert isinstance(reader, PhraseReader)
 
     def outcome(tr, mission):
         try:
             tr.check_readable(mission)
-            return tr.translate(mission), tr.confidence(mission)
+            text, p = tr.translate(mission)
+            return text, round(p, 5), tr.confidence(mission)
         except TranslatorError as error:
             return str(error)
     for mission in READ_BACK:
-        assert outcome(light, mission) == outcome(full, mission), mission
+        assert outcome(reader, mission) == outcome(full, mission), mission
         if "chartreuse" not in mission and mission != "pick up the":
-            assert torch.equal(light.role_log_probs(mission), full.role_log_probs(mission))
+            np.testing.assert_allclose(reader.role_probs(mission), full.role_probs(mission),
+                                       atol=1e-6)
     with pytest.raises(TranslatorError, match="for reading only cannot be saved"):
-        save_translator(light, phrase_folder, [])
+        save_translator(reader, phrase_folder, [])
 
 
-def test_reading_a_phrase_translator_imports_no_transformers(phrase_folder):
+def test_reading_a_phrase_translator_imports_neither_torch_nor_transformers(phrase_folder):
     import subprocess
     import sys
 
-    code = ("import sys; from goalgebra.translators.models import load_translator; "
-            f"load_translator({phrase_folder!r}, for_reading=True); "
-            "print('transformers' in sys.modules)")
+    code = ("import sys; from goalgebra.translators.reading import load_reader; "
+            f"r = load_reader({phrase_folder!r}); r.confidence('pick up the red ball'); "
+            "print(r.translate('pick up the red ball')[0], 'torch' in sys.modules, "
+            "'transformers' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
-    assert out.stdout.strip() == "False"
+    assert out.stdout.split()[-2:] == ["False", "False"]
 
 
 def test_a_phrase_translator_for_reading_checks_its_minilm_base(phrase_folder, tmp_path):
@@ -286,7 +291,7 @@ def test_a_phrase_translator_for_reading_checks_its_minilm_base(phrase_folder, t
     meta["minilm"]["sha256"] = "0" * 64
     forge(folder, "translator.json", json.dumps(meta).encode())
     with pytest.raises(TranslatorError, match="other MiniLM weights"):
-        load_translator(folder, for_reading=True)
+        load_reader(folder)
     forge(folder, "tokenizer.json", b"{not json")
     with pytest.raises(TranslatorError, match="cannot load the translator"):
-        load_translator(folder, for_reading=True)
+        load_reader(folder)

@@ -2,6 +2,7 @@
 
 import collections
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
@@ -23,16 +24,9 @@ from goalgebra.core.algebra import (
     reading_sets,
 )
 from goalgebra.experiments.serial import accuracy
-from goalgebra.translators.decoding import TranslatorError
-from goalgebra.translators.phrase import (
-    BREAK,
-    NOT,
-    ROLES,
-    SKIP,
-    PhraseConfig,
-    PhraseTranslator,
-    read_roles,
-)
+from goalgebra.translators.missions import TranslatorError
+from goalgebra.translators.phrase import PhraseConfig, PhraseTranslator
+from goalgebra.translators.reading import BREAK, NOT, ROLES, SKIP, load_reader, read_roles
 
 R = {name.removeprefix("pickup_"): i for i, name in enumerate(ROLES)}
 
@@ -132,8 +126,8 @@ def test_the_context_head_adds_a_linear_read_of_each_words_contextual_state(tiny
     """``context_gain``: role scores plus gain x W (the word's last encoder state between [CLS]
     and [SEP], at unit length), W zero at first, trained with the lexicon while the encoder
     stays frozen; the expected scores are computed here from the BERT directly, and the
-    translator loaded for reading (its encoder ``ReadingBert``, no transformers) reads alike."""
-    from goalgebra.translators.models import load_translator, save_translator
+    translator loaded for reading (numpy: ``reading.MiniLMStates``) reads alike."""
+    from goalgebra.translators.models import save_translator
 
     bert = tiny.model.encoder
     tr = PhraseTranslator(bert, tokenizer, PhraseConfig(init="random", context_gain=2.0))
@@ -167,8 +161,10 @@ def test_the_context_head_adds_a_linear_read_of_each_words_contextual_state(tiny
     torch.testing.assert_close(tr.model.states(torch.tensor(ids)), kept)
     folder = str(tmp_path / "context")
     save_translator(tr, folder, history=[])
-    loaded = load_translator(folder, for_reading=True)[0]
-    torch.testing.assert_close(loaded.role_log_probs(mission), tr.role_log_probs(mission))
+    reader = load_reader(folder)
+    np.testing.assert_allclose(reader.role_probs(mission), tr.role_probs(mission), atol=1e-6)
+    reader.states.layers -= 1  # one layer short: the states, and so the roles, move
+    assert np.abs(reader.role_probs(mission) - tr.role_probs(mission)).max() > 1e-3
 
 
 @given(st.lists(st.sampled_from(["pick", "up", "a", "the", "red", "ball", "not", "or", "any",

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from goalgebra.translators.decoding import TranslatorError
+from goalgebra.translators.missions import TranslatorError
 from goalgebra.translators.pretrain import (
     batch,
     build_corpus,

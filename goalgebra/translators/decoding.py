@@ -17,12 +17,16 @@ import torch
 
 from goalgebra.core.algebra import (
     BEYOND_CONJUNCTIONS,
-    MAX_MISSION_WORDS,
     PRIMITIVES,
     AlgebraError,
     goal_mask,
-    incomplete,
     mission_words,
+)
+from goalgebra.translators.missions import (
+    CONFIDENCE_SAMPLES,
+    TranslatorError,
+    check_words,
+    unconfident,
 )
 
 END = "<end>"
@@ -33,10 +37,6 @@ GRAMMARS: dict[str, tuple[str, ...]] = {
 MAX_TOKENS = {"conjunctive": 3, "extended": 9}
 FROZEN = ("none", "embeddings", "encoder", "lower")
 PRECISIONS = ("fp32", "bf16")  # of a training step's matrix products (``learning``)
-INITS = ("pretrained", "random")
-MAX_MISSION_CHARS = 500  # MiniLM reads 512 subwords at most
-CONFIDENCE_SAMPLES = 200
-MIN_CONFIDENCE = 0.8  # refuse a reading that fewer sampled readings share
 
 
 def native_bf16() -> bool:
@@ -55,45 +55,6 @@ def default_precision() -> str:
     """The faster precision of a training step on this machine's CPU: bf16 where it is native,
     else fp32 (a study records the one it ran, and resumes only at it)."""
     return "bf16" if native_bf16() else "fp32"
-
-
-class TranslatorError(ValueError):
-    """A model that cannot be loaded or a mission the translator cannot read."""
-
-
-def check_mission(mission: object) -> str:
-    """The mission, or TranslatorError naming what is wrong with it (the message quotes a
-    short prefix, never the whole of a long mission)."""
-    if not isinstance(mission, str) or not mission.strip():
-        raise TranslatorError("empty mission")
-    try:
-        mission.encode("utf-8")
-    except UnicodeEncodeError:  # undecodable bytes on the command line arrive as surrogates
-        raise TranslatorError("the mission is not valid UTF-8 text") from None
-    words = len(mission.split())
-    if words > MAX_MISSION_WORDS or len(mission) > MAX_MISSION_CHARS:
-        raise TranslatorError(f"mission too long ({words:,} words, {len(mission):,} "
-                              f"characters; at most {MAX_MISSION_WORDS} words and "
-                              f"{MAX_MISSION_CHARS} characters): {mission[:40]!r}...")
-    return mission
-
-
-def unknown_word(tokenizer, mission: str) -> str | None:
-    """The first word of ``mission`` that the tokenizer does not hold whole (split into
-    pieces, or its unknown token: "chartreuse"), or None. Needs a fast tokenizer (word ids);
-    with another, None."""
-    if not getattr(tokenizer, "is_fast", False):
-        return None
-    batch = tokenizer([mission])
-    pieces: dict[int, list[int]] = {}
-    for i, w in zip(batch["input_ids"][0], batch.word_ids(0), strict=True):
-        if w is not None:
-            pieces.setdefault(w, []).append(i)
-    for w, ids in pieces.items():
-        if len(ids) > 1 or ids[0] == tokenizer.unk_token_id:
-            start, end = batch.word_to_chars(0, w)
-            return mission[start:end]
-    return None
 
 
 def well_formed_next(tokens: tuple[str, ...], prefix: list[int], max_tokens: int,
@@ -360,14 +321,7 @@ class AlgebraDecoder:
         naming what to pick up, a word its grammar cannot express (a conjunction holds no
         "or", "not" or "any"), or a reading that fewer than ``min_confidence`` of sampled
         readings share (for designs that set it)."""
-        check_mission(mission)
-        word = unknown_word(self.tokenizer, mission)
-        if word is not None:
-            raise TranslatorError(f"unknown word {word[:40]!r}: the translator cannot read "
-                                  "this mission")
-        if incomplete(mission):
-            raise TranslatorError(f"{mission[:40]!r} is incomplete: it does not say what to "
-                                  "pick up")
+        check_words(self.tokenizer, mission)
         if self.grammar == "conjunctive":
             beyond = next((w for w in mission_words(mission) if w in BEYOND_CONJUNCTIONS), None)
             if beyond is not None:
@@ -376,9 +330,7 @@ class AlgebraDecoder:
                                       "whole language (goalgebra finetune --preset extended)")
         share = self.confidence(mission) if self.min_confidence > 0 else 1.0
         if share < self.min_confidence:
-            raise TranslatorError(f"cannot read {self.unclear_part(mission)} confidently: "
-                                  f"{share:.0%} of sampled readings agree with the likeliest "
-                                  f"(at least {self.min_confidence:.0%} needed)")
+            raise unconfident(share, self.min_confidence, self.unclear_part(mission))
 
     def unclear_part(self, mission: str) -> str:
         """How a refusal for want of confidence names what is unclear: the mission itself

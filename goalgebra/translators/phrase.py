@@ -48,77 +48,23 @@ translator saved before they were: then this check is off).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
+import numpy as np
 import torch
 from torch import nn
 
-from goalgebra.core.algebra import (
-    ANY_OBJECT,
-    COLORS,
-    PRIMITIVES,
-    TYPES,
-    Not,
-    Prim,
-    conjunction,
-    disjunction,
-    goal_mask,
-    mission_words,
-)
-from goalgebra.options import setting, validate
-from goalgebra.translators.decoding import (
-    INITS,
-    MIN_CONFIDENCE,
-    AlgebraDecoder,
-    TranslatorError,
-    check_mission,
-    entropy_of,
+from goalgebra.core.algebra import PRIMITIVES
+from goalgebra.translators.decoding import AlgebraDecoder, TranslatorError, entropy_of
+from goalgebra.translators.reading import (
+    LEXICON_GAIN,
+    NOT,
+    ROLE_WORDS,
+    ROLES,
+    SCORE_SCALE,
+    PhraseConfig,
+    RoleReading,
 )
 
-ROLES: tuple[str, ...] = PRIMITIVES + ("not", "break", "skip")
-NOT, BREAK, SKIP = (ROLES.index(r) for r in ("not", "break", "skip"))
-ROLE_WORDS = {"not": "not", "break": "a"}  # where the operator roles' word vectors start
-SCORE_SCALE = 20.0  # s: a word's own primitive leads skip by 14 logits, "violet"'s by 1.4
-LEXICON_GAIN = 50.0  # G: Adam moves a weight ~lr a step; 0.15 logits a step at lr 3e-3
 KEPT_STATES = 4096  # missions whose contextual states are kept (``PhraseNet.states``)
-UNTRAINED_DOUBT = 0.01  # set with the free-wording set in view; its calibration: RESULTS.md
-AND_WORDS = frozenset(("and", "&"))  # between two noun phrases: both objects, not either
-
-
-@dataclass(frozen=True)
-class PhraseConfig:
-    """The phrase translator (this module's docstring)."""
-
-    design: str = setting("phrase", "translator design", choices=("phrase",))
-    init: str = setting("pretrained", "pretrained weights or the same architecture at "
-                                      "random", choices=INITS)
-    primitive_threshold: float = setting(0.3, "phrase: cosine to a primitive's word past which "
-                                              "a word may read as that primitive")
-    not_threshold: float = setting(0.3, "phrase: cosine to 'not' past which a word leans to "
-                                        "not")
-    break_threshold: float = setting(0.6, "phrase: cosine to 'a' past which a word leans to "
-                                          "starting a phrase")
-    min_confidence: float = setting(MIN_CONFIDENCE, "phrase: refuse a mission when fewer "
-                                    "sampled readings agree with the likeliest", minimum=0)
-    not_cost: float = setting(0.02, "phrase: reward fine-tuning takes off a reading for each "
-                                    "word it reads as not: of readings of the same goal set, "
-                                    "the one that negates with the fewest words is learned",
-                              minimum=0)
-    context_gain: float = setting(0.0, "phrase: weight of a learned linear read of the "
-                                       "encoder's contextual state of each word (unit length) "
-                                       "added to its role scores; 0: each word's role from the "
-                                       "word alone", minimum=0)
-    untrained_doubt: float = setting(UNTRAINED_DOUBT, "phrase: refuse a mission when a word "
-                                     "of it that no training mission held has at least this "
-                                     "probability of a role that changes the goal set read",
-                                     minimum=0)
-
-    def __post_init__(self):
-        validate(self)
-
-    @property
-    def grammar(self) -> str:
-        return "phrases"  # reads every goal set, as the extended grammar does
 
 
 class PhraseNet(nn.Module):
@@ -200,109 +146,11 @@ class PhraseNet(nn.Module):
         return scores.masked_fill(far, float("-inf"))
 
 
-def read_roles(roles: list[int]) -> str:
-    """The expression of a sequence of word roles: phrases separated by ``break``; in each, the
-    colours and types named (all when none is), less those named after ``not``. A ``break``
-    right after ``not`` does not end the phrase ("that is not a box"). A mission that names
-    nothing reads as any object (every sequence of roles is a well-formed expression). A
-    colour after a type outside an exclusion also starts a phrase when a type follows it ("a
-    red box or any blue ball": in English the colour comes before the noun it qualifies); one
-    that no type follows qualifies the noun before it ("a key that is yellow"). An exclusion
-    holds one kind of word: a type after excluded colours, or a colour after an excluded type,
-    ends it ("a non-red box" excludes red, not boxes); and a break inside one goes on
-    excluding when all the words up to the next break name that kind ("not a key or a box",
-    but "not red or a blue key" starts a phrase). A phrase that a break opens and that names
-    colours alone takes the types of the next phrase when that one names a colour and a type:
-    English leaves the noun out of the first ("a grey or a red key"), though "a grey thing or a
-    red key", whose "thing" has no role, then reads as grey or red keys too."""
-    phrases, phrase, excluding, due = [], ([], [], [], [], []), False, False
-    excluded_colours: bool | None = None  # the kind the current exclusion holds, once named
-    noun = False  # the current exclusion opened with a break: "but a red key", "not a box"
-    added: list[str] = []  # the colours the current exclusion added to the phrase's
-    kinds_at: int | None = None  # where it excludes colours and types together, when it does
-    opened: list[bool] = []  # of each phrase closed: whether a break opened it
-    opened_by_break = False
-
-    def close():
-        if any(phrase):
-            phrases.append(phrase)
-            opened.append(opened_by_break)
-
-    def kinds_up_to_break(start: int) -> list[bool]:
-        """Whether each primitive word from ``start`` to the next break or not is a colour."""
-        words = []
-        for r in roles[start:]:
-            if r in (BREAK, NOT):
-                break
-            if r < len(PRIMITIVES):
-                words.append(PRIMITIVES[r].removeprefix("pickup_") in COLORS)
-        return words
-
-    def lists_excluded_kind(start: int) -> bool:
-        words = kinds_up_to_break(start)
-        return bool(words) and all(c == excluded_colours for c in words)
-    for i, r in enumerate(roles):
-        if r == BREAK and excluding and excluded_colours is not None and \
-                lists_excluded_kind(i + 1):
-            continue
-        if r == BREAK and not due:
-            close()
-            phrase, excluding, opened_by_break = ([], [], [], [], []), False, True
-        elif r == NOT:
-            excluding = due = True
-            excluded_colours, noun, added, kinds_at = None, False, [], None
-        elif r == BREAK:  # right after not: what follows is a noun phrase, excluded whole
-            noun = True
-        elif r < len(PRIMITIVES):
-            word = PRIMITIVES[r].removeprefix("pickup_")
-            colour = word in COLORS
-            if excluding and excluded_colours is not None and colour != excluded_colours:
-                if noun and excluded_colours and kinds_at is None:  # "but a red key"
-                    for w in added:
-                        phrase[2].remove(w)
-                    kinds_at = len(phrase[4])
-                    phrase[4].append((list(added), []))
-                else:
-                    excluding = False
-            if colour and phrase[1] and not excluding and \
-                    not all(kinds_up_to_break(i + 1)):
-                close()
-                phrase, opened_by_break = ([], [], [], [], []), False
-            slot = (2 if colour else 3) if excluding else (0 if colour else 1)
-            group = phrase[4][kinds_at][1] if excluding and kinds_at is not None \
-                else phrase[slot]
-            if word not in group:
-                group.append(word)
-                if slot == 2:
-                    added.append(word)
-            if excluding:
-                excluded_colours = colour
-            due = False
-    close()
-    for k in range(len(phrases) - 1):
-        colours_alone = phrases[k][0] and not any(phrases[k][1:])
-        if opened[k] and colours_alone and phrases[k + 1][0] and phrases[k + 1][1]:
-            phrases[k] = (phrases[k][0], list(phrases[k + 1][1]), [], [], [])
-    exprs = [_phrase_expr(*p) for p in phrases]
-    return str(disjunction(*exprs)) if exprs else str(_phrase_expr([], [], [], [], []))
-
-
-def _phrase_expr(colors: list[str], types: list[str], not_colors: list[str],
-                 not_types: list[str], not_kinds: list[tuple[list[str], list[str]]]):
-    def union(words: list[str]):
-        return disjunction(*(Prim(f"pickup_{w}") for w in words))
-    parts = [union(group) for group in (colors, types) if group]
-    parts += [Not(union(group)) for group in (not_colors, not_types) if group]
-    parts += [Not(conjunction(union(cs), union(ts))) for cs, ts in not_kinds]
-    if not parts:
-        return disjunction(*(Prim(f"pickup_{t}") for t in TYPES))
-    return conjunction(*parts)
-
-
-class PhraseTranslator(AlgebraDecoder):
+class PhraseTranslator(RoleReading, AlgebraDecoder):
     """Missions to expressions through ``PhraseNet``: a "sequence" is the role of each word of
     the mission (its non-special subwords, in order), and ``to_text`` reads it
-    (``read_roles``). Same interface as the other designs for decoding and fine-tuning."""
+    (``read_roles``). Same interface as the other designs for decoding and fine-tuning; it
+    reads, doubts and refuses as ``reading.RoleReading`` does from its role probabilities."""
 
     default_frozen = "encoder"
 
@@ -317,28 +165,17 @@ class PhraseTranslator(AlgebraDecoder):
         self.min_confidence = config.min_confidence
         self.trained_words: set[int] | None = set()
 
-    def note_trained(self, mission: str) -> None:
-        if self.trained_words is not None:
-            self.trained_words.update(self.context(mission).tolist())
-
-    def untrained_positions(self, mission: str) -> list[int]:
-        """The subword positions of the mission that no training mission held (none when the
-        words trained on are not kept)."""
-        if self.trained_words is None:
-            return []
-        return [t for t, i in enumerate(self.context(mission).tolist())
-                if i not in self.trained_words]
-
     def context(self, mission: str) -> torch.Tensor:
         """The mission's subword ids, special tokens left out ``[T]``."""
-        ids = self.tokenizer(check_mission(mission), add_special_tokens=False)["input_ids"]
-        if not ids:
-            raise TranslatorError(f"no words to read in {mission[:40]!r}")
-        return torch.tensor(ids, device=self.device)
+        return torch.tensor(self.subword_ids(mission), device=self.device)
 
     def role_log_probs(self, mission: str, temperature: float = 1.0) -> torch.Tensor:
         """``[T, len(ROLES)]`` log-probabilities of each word's role (with grad)."""
         return torch.log_softmax(self.model(self.context(mission)) / temperature, -1)
+
+    @torch.no_grad()
+    def role_probs(self, mission: str) -> np.ndarray:
+        return self.role_log_probs(mission).exp().double().cpu().numpy()
 
     def sample_scored(self, mission: str, n: int = 1, temperature: float = 1.0,
                       greedy: bool = False, generator: torch.Generator | None = None
@@ -362,79 +199,7 @@ class PhraseTranslator(AlgebraDecoder):
         chosen = logp.gather(1, picks.T).T
         return chosen.sum(1), entropy_of(logp).mean().expand(len(seqs))
 
-    def to_text(self, seq: list[int]) -> str:
-        return read_roles(seq)
-
     def reading_cost(self, seq: list[int]) -> float:
         # "a ball that is not red" reads the same with "is" as `not` as without: rewarded
         # alike, RL learnt "is" as `not` (p 0.94), and then "a ball that is red" as an exclusion.
         return self.config.not_cost * sum(r == NOT for r in seq)
-
-    @torch.no_grad()
-    def doubts(self, mission: str) -> list[float]:
-        """For each subword of the mission, the probability of its other roles that, each put
-        alone into the likeliest reading, change the goal set read."""
-        probs = self.role_log_probs(mission).exp()
-        greedy = probs.argmax(-1).tolist()
-        target = goal_mask(read_roles(greedy))
-        return [sum(float(probs[t, r]) for r in range(len(ROLES))
-                    if r != greedy[t] and probs[t, r] > 0
-                    and goal_mask(read_roles(greedy[:t] + [r] + greedy[t + 1:])) != target)
-                for t in range(len(greedy))]
-
-    def unclear_part(self, mission: str, among: list[int] | None = None) -> str:
-        """The word in doubt: the one (of the subword positions ``among``; all when None) whose
-        ``doubts`` are largest ("orange" in "pick up the orange ball": yellow, red and purple
-        share it); named whole (its subwords joined) and quoted, with the mission."""
-        doubts = self.doubts(mission)
-        t = max(range(len(doubts)) if among is None else among, key=doubts.__getitem__)
-        return f"{self._word_at(mission, t)[:40]!r} in {mission[:40]!r}"
-
-    def _word_at(self, mission: str, t: int) -> str:
-        pieces = self.tokenizer.convert_ids_to_tokens(self.context(mission).tolist())
-        start = next(i for i in range(t, -1, -1) if not pieces[i].startswith("##"))
-        end = next((i for i in range(t + 1, len(pieces)) if not pieces[i].startswith("##")),
-                   len(pieces))
-        return pieces[start] + "".join(p.removeprefix("##") for p in pieces[start + 1:end])
-
-    def joins_two_objects(self, mission: str, roles: list[int]) -> int | None:
-        """The position of an "and" that the reading ``roles`` takes as joining two noun
-        phrases ("the red ball and the blue key"), if one does: the grammar reads phrases as a
-        union, so without this check the mission would be acted on as either object. Found as
-        an "and" such that the whole reading is the union of what the words before it and
-        those after it read, and neither holds the union whole ("go and get a key", "a ball
-        that is red and not blue" are not: "go" reads as any object)."""
-        pieces = self.tokenizer.convert_ids_to_tokens(self.context(mission).tolist())
-        whole = goal_mask(read_roles(roles))
-        for t, piece in enumerate(pieces):
-            if piece not in AND_WORDS:
-                continue
-            first, second = goal_mask(read_roles(roles[:t])), goal_mask(read_roles(roles[t + 1:]))
-            both = first | second
-            if whole == both and both not in (first, second):
-                return t
-        return None
-
-    @torch.no_grad()
-    def check_readable(self, mission: str) -> None:
-        """``AlgebraDecoder.check_readable``, and a mission whose likeliest reading names no
-        colour and no type while none of its words names "any object" is incomplete too
-        ("pick up the thing" reads as any object; "pick up" does not), and one that asks for
-        two objects with "and" (``joins_two_objects``)."""
-        super().check_readable(mission)
-        roles = self.sample(mission, greedy=True)[0]
-        if all(r >= len(PRIMITIVES) for r in roles) and not ANY_OBJECT & set(
-                mission_words(mission)):
-            raise TranslatorError(f"{mission[:40]!r} is incomplete: it does not say what to "
-                                  "pick up")
-        both = self.joins_two_objects(mission, roles)
-        if both is not None:
-            raise TranslatorError(f"{self._word_at(mission, both)!r} in {mission[:40]!r} asks "
-                                  "for two objects, and one mission picks up one: say 'or' "
-                                  "for either, or 'then' for both in turn")
-        untrained = self.untrained_positions(mission)
-        if untrained and max(self.doubts(mission)[t] for t in untrained) >= \
-                self.config.untrained_doubt:
-            raise TranslatorError(f"cannot read {self.unclear_part(mission, untrained)}: no "
-                                  "mission it was trained on held that word, and the reading "
-                                  "turns on it")

@@ -39,12 +39,10 @@ from goalgebra.core.algebra import PRIMITIVES
 from goalgebra.options import setting, validate
 from goalgebra.translators.decoding import (
     GRAMMARS,
-    INITS,
     MAX_TOKENS,
     AlgebraDecoder,
-    TranslatorError,
-    check_mission,
 )
+from goalgebra.translators.missions import INITS, TranslatorError, check_mission
 
 READS = ("mix", "copy")
 SCORE_SCALE = 20.0  # the initial scale of cosine matches as primitive scores (learned after)

@@ -30,12 +30,10 @@ from goalgebra.options import setting, validate
 from goalgebra.translators.decoding import (
     END,
     GRAMMARS,
-    INITS,
     AlgebraDecoder,
-    TranslatorError,
-    check_mission,
     well_formed_next,
 )
+from goalgebra.translators.missions import INITS, TranslatorError, check_mission
 
 
 @dataclass(frozen=True)
