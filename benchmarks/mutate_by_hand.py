@@ -35,7 +35,8 @@ QNETS, T_QNETS = "goalgebra/values/qnets.py", ["tests/test_qnets.py"]
 REPRODUCE = "goalgebra/experiments/reproduce.py"
 T_PLANS = ["tests/test_cli_smoke.py::test_reproduce_with_every_preset_plans_and_reports"]
 PHRASE, READING = "goalgebra/translators/phrase.py", "goalgebra/translators/reading.py"
-T_READER = ["tests/test_models.py::test_a_phrase_translator_loaded_for_reading_reads_as_the_whole_one"]
+T_READER = ["tests/test_models.py::test_a_phrase_translator_loaded_for_reading_reads_as_the_"
+            "whole_one"]
 T_CONTEXT = ("tests/test_phrase.py::test_the_context_head_adds_a_linear_read_of_each_words_"
              "contextual_state")
 T_AND = "tests/test_phrase.py::test_and_between_two_noun_phrases_is_refused_not_read_as_or"
@@ -320,8 +321,11 @@ MUTANTS = [
      "            inner = (0.5 * inner * (1 + _erf(", "            inner = (inner + 0 * (1 + _erf(",
      [T_CONTEXT]),
     ("reader: a word read as a primitive its embedding is far from", READING,
-     "        primitives[match[:, :len(PRIMITIVES)] < self.threshold[:len(PRIMITIVES)]] = -np.inf\n",
-     "", T_READER),
+     "        primitives[match[:, :len(PRIMITIVES)] < self.threshold[:len(PRIMITIVES)]] = "
+     "-np.inf\n", "", T_READER),
+    ("reader: roles drawn by cumulative sums over the words, not the roles", READING,
+     "cdf = np.cumsum(self.role_probs(mission), -1)",
+     "cdf = np.cumsum(self.role_probs(mission), 0)", T_READER),
     ("reader: the lexicon at its raw scale", READING,
      "            + LEXICON_GAIN * self.lexicon[ids]", "            + self.lexicon[ids]", T_READER),
     ("a refused folder's differing setting named without its old value",

@@ -3,6 +3,7 @@
 import hashlib
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import torch
 from goalgebra.translators.missions import TranslatorError
 from goalgebra.translators.models import load_translator, save_translator
 from goalgebra.translators.pointer import PointerConfig, PointerTranslator
-from goalgebra.translators.reading import PhraseReader, load_reader
+from goalgebra.translators.reading import ROLES, PhraseReader, load_reader
 from goalgebra.translators.seq2seq import Seq2SeqConfig, Seq2SeqTranslator
 from tests.conftest import MISSION, cli, one_line_error, refused_here, tiny_bert
 
@@ -247,8 +248,9 @@ READ_BACK = ["pick up the red ball", "pick up a ball that is not red", "fetch an
 
 def test_a_phrase_translator_loaded_for_reading_reads_as_the_whole_one(phrase_folder):
     """In numpy (the word embeddings alone, from the MiniLM file; tokenizers' own reader):
-    the same role probabilities to float rounding, and the same readings, confidences and
-    refusals as the model that trains."""
+    the same role probabilities to float rounding, and the same readings and refusals as the
+    model that trains; its agreement drawn by numpy's generator (torch's there) agrees to
+    sampling noise, and its draws follow the role probabilities."""
     full, _ = load_translator(phrase_folder)
     reader = load_reader(phrase_folder)
     assert isinstance(reader, PhraseReader)
@@ -257,14 +259,19 @@ def test_a_phrase_translator_loaded_for_reading_reads_as_the_whole_one(phrase_fo
         try:
             tr.check_readable(mission)
             text, p = tr.translate(mission)
-            return text, round(p, 5), tr.confidence(mission)
+            return text, round(p, 5)
         except TranslatorError as error:
-            return str(error)
+            return re.sub(r"\d+% of sampled", "N% of sampled", str(error))
     for mission in READ_BACK:
         assert outcome(reader, mission) == outcome(full, mission), mission
         if "chartreuse" not in mission and mission != "pick up the":
             np.testing.assert_allclose(reader.role_probs(mission), full.role_probs(mission),
                                        atol=1e-6)
+            assert abs(reader.confidence(mission) - full.confidence(mission)) < 0.1, mission
+    mission = "pick up a box, or the blue ball"
+    drawn = np.array(reader.sampled_roles(mission, 20_000, seed=3))  # [n, T]
+    shares = np.stack([(drawn == r).mean(0) for r in range(len(ROLES))], -1)
+    np.testing.assert_allclose(shares, reader.role_probs(mission), atol=0.015)
     with pytest.raises(TranslatorError, match="for reading only cannot be saved"):
         save_translator(reader, phrase_folder, [])
 

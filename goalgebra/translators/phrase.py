@@ -177,6 +177,12 @@ class PhraseTranslator(RoleReading, AlgebraDecoder):
     def role_probs(self, mission: str) -> np.ndarray:
         return self.role_log_probs(mission).exp().double().cpu().numpy()
 
+    def sampled_roles(self, mission: str, n: int, seed: int = 0) -> list[list[int]]:
+        """Drawn by torch, as before the numpy reader: the fine-tuning's solved check reads
+        the agreement, and with numpy's stream there one series of 10 (extended preset,
+        trial 8) learnt "a" as skip and acted on 7 free-wording missions wrongly."""
+        return self.sample(mission, n, generator=torch.Generator().manual_seed(seed))
+
     def sample_scored(self, mission: str, n: int = 1, temperature: float = 1.0,
                       greedy: bool = False, generator: torch.Generator | None = None
                       ) -> tuple[list[list[int]], torch.Tensor, torch.Tensor]:

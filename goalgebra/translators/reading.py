@@ -224,8 +224,8 @@ class RoleReading:
         return read_roles(probs.argmax(-1).tolist()), float(np.prod(probs.max(-1)))
 
     def sampled_roles(self, mission: str, n: int, seed: int = 0) -> list[list[int]]:
-        """``n`` role sequences drawn from the role distributions (numpy's generator, seeded,
-        so that a torch and a numpy translator draw alike from the same probabilities)."""
+        """``n`` role sequences drawn from the role distributions (numpy's generator, seeded;
+        ``PhraseTranslator`` draws with torch's, so the two agree to sampling noise)."""
         cdf = np.cumsum(self.role_probs(mission), -1)  # [T, R]
         draws = np.random.default_rng(seed).random((n, len(cdf), 1)) * cdf[:, -1:]
         return (draws >= cdf).sum(-1).tolist()  # the first role whose cdf passes the draw
