@@ -163,7 +163,9 @@ def test_the_context_head_adds_a_linear_read_of_each_words_contextual_state(tiny
     save_translator(tr, folder, history=[])
     reader = load_reader(folder)
     np.testing.assert_allclose(reader.role_probs(mission), tr.role_probs(mission), atol=1e-6)
+    assert reader.role_probs(mission) is reader.role_probs(mission)  # kept per mission
     reader.states.layers -= 1  # one layer short: the states, and so the roles, move
+    reader.read.clear()
     assert np.abs(reader.role_probs(mission) - tr.role_probs(mission)).max() > 1e-3
 
 

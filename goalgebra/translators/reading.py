@@ -52,6 +52,7 @@ SCORE_SCALE = 20.0  # s: a word's own primitive leads skip by 14 logits, "violet
 LEXICON_GAIN = 50.0  # G: Adam moves a weight ~lr a step; 0.15 logits a step at lr 3e-3
 UNTRAINED_DOUBT = 0.01  # set with the free-wording set in view; its calibration: RESULTS.md
 AND_WORDS = frozenset(("and", "&"))  # between two noun phrases: both objects, not either
+KEPT_READINGS = 4096  # missions whose role probabilities a reader keeps
 
 
 @dataclass(frozen=True)
@@ -356,8 +357,20 @@ class PhraseReader(RoleReading):
                                                     tokenizer.sep_token_id)) \
             if config.context_gain else None
         self.context_head = weights.get("context_head.weight")
+        self.read: dict[str, np.ndarray] = {}
 
     def role_probs(self, mission: str) -> np.ndarray:
+        """Kept per mission (read-only): ``check_readable`` and ``translate`` ask for a
+        mission's 4 times, and with the context head each pass is ~35 ms of MiniLM."""
+        if mission not in self.read:
+            if len(self.read) >= KEPT_READINGS:
+                self.read.clear()
+            probs = self._role_probs(mission)
+            probs.flags.writeable = False
+            self.read[mission] = probs
+        return self.read[mission]
+
+    def _role_probs(self, mission: str) -> np.ndarray:
         ids = np.array(self.subword_ids(mission))
         match = unit_rows(self.words[ids]) @ self.role_units.T  # [T, 11]
         scores = np.pad(SCORE_SCALE * (match - self.threshold), ((0, 0), (0, 1))) \
