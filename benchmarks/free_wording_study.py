@@ -166,15 +166,16 @@ def main() -> None:
     ap.add_argument("--out", default=os.path.join("benchmarks", "results", "free_wording"))
     ap.add_argument("--limit", type=int, help="only the first LIMIT missions (a smoke test)")
     args = ap.parse_args()
-    from goalgebra.translators.models import load_translator
-    from goalgebra.translators.reading import load_reader
+    from goalgebra.translators.models import translator_from
+    from goalgebra.translators.reading import open_saved, reader_from
 
     rows, by_form, per_mission, calibrated, others = [], [], [], [], []
     missions = load_set()[:args.limit]
     templates = template_numbers(missions)
     for folder in args.translators:
-        reader = load_reader(folder)  # a phrase translator read as `translate` reads it
-        translator, meta = (reader, reader.meta) if reader else load_translator(folder)
+        opened = open_saved(folder)
+        reader = reader_from(*opened)  # a phrase translator read as `translate` reads it
+        translator, meta = (reader, reader.meta) if reader else translator_from(*opened)
         counts, forms = collections.Counter(), collections.defaultdict(collections.Counter)
         records = [reading_record(translator, m) for m in missions]
         for r in records:

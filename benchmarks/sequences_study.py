@@ -85,10 +85,11 @@ def read(translator, mission: str):
 
 
 def reading_row(folder: str, episodes: int, log, limit: int | None = None) -> dict:
-    from goalgebra.translators.models import load_translator
-    from goalgebra.translators.reading import load_reader
+    from goalgebra.translators.models import translator_from
+    from goalgebra.translators.reading import open_saved, reader_from
 
-    translator = load_reader(folder) or load_translator(folder)[0]
+    opened = open_saved(folder)
+    translator = reader_from(*opened) or translator_from(*opened)[0]
     values = ExactValues()
     right = refused = wrong = 0
     success = []

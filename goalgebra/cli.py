@@ -308,15 +308,16 @@ def _print_table(title: str, report: dict, planner: bool = False) -> None:
 
 def _load_translator(model: str):
     """A saved translator to read with: a phrase translator in numpy (no torch to import),
-    any other design as it trains."""
-    from goalgebra.translators.reading import load_reader
+    any other design as it trains (its files checked once)."""
+    from goalgebra.translators.reading import open_saved, reader_from
 
-    reader = load_reader(model)
+    opened = open_saved(model)
+    reader = reader_from(*opened)
     if reader is not None:
         return reader
-    from goalgebra.translators.models import load_translator
+    from goalgebra.translators.models import translator_from
 
-    return load_translator(model)[0]
+    return translator_from(*opened)[0]
 
 
 def cmd_follow(args) -> None:

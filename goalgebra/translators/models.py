@@ -182,9 +182,13 @@ def load_translator(folder: str) -> tuple[AlgebraDecoder, dict]:
     checked against the version's manifest and every weight for being finite. A folder that
     does not fit gets a TranslatorError (one line). To read a phrase translator without torch
     (``translate``, ``follow``): ``reading.load_reader``."""
+    return translator_from(*open_saved(folder))
+
+
+def translator_from(path: str, meta: dict) -> tuple[AlgebraDecoder, dict]:
+    """``load_translator`` of a version already opened (``reading.open_saved``)."""
     from safetensors.torch import load_model
 
-    path, meta = open_saved(folder)
     design, data = saved_design(path, meta)
     try:
         if design not in DESIGNS:

@@ -541,9 +541,13 @@ def load_reader(folder: str) -> PhraseReader | None:
     reads present and finite, the MiniLM weights it took from the installed file against
     their checksum. None where the folder holds another design (load that one with
     ``models.load_translator``)."""
+    return reader_from(*open_saved(folder))
+
+
+def reader_from(path: str, meta: dict) -> PhraseReader | None:
+    """``load_reader`` of a version already opened (``open_saved``)."""
     from safetensors import safe_open
 
-    path, meta = open_saved(folder)
     design, data = saved_design(path, meta)
     if design != "phrase":
         return None
