@@ -63,3 +63,31 @@ def test_coverage_keeps_the_second_operand_off_the_word_already_read(encoder):
         tr = make(encoder, design="mix", distinct=True, end_prior=0.5, coverage=coverage)
         scores = tr.next_scores(tr.context(mission), [[first, tr.tokens.index("and")]])[0]
         assert tr.tokens[int(scores.argmax())] == second
+
+
+def test_a_frozen_encoder_reads_a_mission_once_until_a_weight_is_written(encoder):
+    """The states of a frozen encoder without dropout are kept per mission; written weights
+    (a version counter that moves), dropout or a trainable encoder read the mission again."""
+    tr = make(encoder)
+    tr.trainable("encoder")
+    mission = "pick up the red ball"
+    first = tr.context(mission)
+    assert tr.context(mission)[0] is first[0]
+    bias = tr.model.encoder.encoder.layer[0].output.dense.bias
+    with torch.no_grad():
+        bias.add_(1.0)
+    try:
+        assert not torch.equal(tr.context(mission)[0], first[0])
+    finally:
+        with torch.no_grad():
+            bias.sub_(1.0)
+    again = tr.context(mission)
+    assert again[0] is not first[0]
+    torch.testing.assert_close(again[0], first[0])
+    tr.model.train()
+    try:
+        assert tr.context(mission)[0] is not tr.context(mission)[0]  # dropout: read afresh
+    finally:
+        tr.model.eval()
+    tr.trainable("none")
+    assert tr.context(mission)[0].requires_grad

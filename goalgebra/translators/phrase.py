@@ -75,6 +75,8 @@ class PhraseNet(nn.Module):
                  ends: tuple[int, int] | None = None):
         super().__init__()
         self.encoder = encoder  # for its word embeddings (and so that it saves whole)
+        # listed once: walking the module tree for them took 30% of a series' readings
+        self.encoder_parameters = list(encoder.parameters())
         width = max(len(i) for i in primitive_ids)  # subwords of each primitive's word
         self.register_buffer("primitive_ids", torch.tensor(
             [i + [-1] * (width - len(i)) for i in primitive_ids]), persistent=False)
@@ -101,7 +103,7 @@ class PhraseNet(nn.Module):
         [SEP] as in its pretraining, at unit length ``[T, d]``. Kept per mission while the
         encoder is frozen and without dropout: a series reads each evaluation mission after
         every task, and the encoder pass is ~90% of a reading's time."""
-        grad = any(p.requires_grad for p in self.encoder.parameters())
+        grad = any(p.requires_grad for p in self.encoder_parameters)
         fixed = not grad and not self.encoder.training
         key = tuple(ids.tolist())
         if fixed and key in self.kept_states:

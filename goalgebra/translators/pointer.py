@@ -79,6 +79,7 @@ class PointerNet(nn.Module):
         self.read, self.coverage = config.design, float(config.coverage)
         d = encoder.config.hidden_size
         self.encoder = encoder
+        self.encoder_parameters = list(encoder.parameters())  # listed once: read every mission
         self.step = nn.Parameter(torch.randn(max_tokens, d) * 0.02)
         self.previous = nn.Embedding(n_tokens + 1, d)  # the last token, or "none yet"
         nn.init.normal_(self.previous.weight, std=0.02)
@@ -137,6 +138,9 @@ class PointerNet(nn.Module):
         return out
 
 
+KEPT_CONTEXTS = 4096  # missions whose encoder states a pointer translator keeps
+
+
 class PointerTranslator(AlgebraDecoder):
     """Missions to expressions through ``PointerNet``; same decoding and fine-tuning as the
     seq2seq ``Translator`` (``sample``, ``sample_scored``, ``log_prob``, ``translate``)."""
@@ -152,6 +156,8 @@ class PointerTranslator(AlgebraDecoder):
         net = PointerNet(encoder, len(tokens), MAX_TOKENS[config.grammar], ids, config)
         super().__init__(net, config.grammar, well_formed=True, distinct=config.distinct)
         self.config, self.tokenizer = config, tokenizer
+        self._kept: dict[str, tuple] = {}  # mission -> context, while the encoder is fixed
+        self._kept_versions: tuple | None = None
         if config.end_prior is not None:  # the same odds for every mission: one primitive,
             operators = self.model.operators  # then END
             with torch.no_grad():
@@ -160,16 +166,28 @@ class PointerTranslator(AlgebraDecoder):
                 operators.bias[self.end] = config.end_prior
 
     def context(self, mission: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        encoder, parameters = self.model.encoder, self.model.encoder_parameters
+        grad = any(p.requires_grad for p in parameters)
+        # a frozen encoder without dropout reads a mission the same way every time: kept per
+        # mission (a serial trial reads its 86 missions after every task: 80% of its time),
+        # until a weight is written (its version counter moves)
+        fixed = not grad and not encoder.training
+        versions = tuple(p._version for p in parameters) if fixed else None
+        if versions != self._kept_versions:
+            self._kept, self._kept_versions = {}, versions
+        if fixed and mission in self._kept:
+            return self._kept[mission]
         batch = self.tokenizer([check_mission(mission)], return_tensors="pt")
         ids = batch["input_ids"].to(self.device)
-        encoder = self.model.encoder
-        grad = any(p.requires_grad for p in encoder.parameters())
         with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
             states = encoder(input_ids=ids).last_hidden_state[0]
         words = self.model.get_input_embeddings()(ids[0])
         special = torch.tensor(self.tokenizer.get_special_tokens_mask(
             ids[0].tolist(), already_has_special_tokens=True), dtype=torch.bool)
-        return states, words, ~special.to(self.device)
+        context = states, words, ~special.to(self.device)
+        if fixed and len(self._kept) < KEPT_CONTEXTS:
+            self._kept[mission] = context
+        return context
 
     def prefix_scores(self, context, prefixes: list[list[int]],
                       allowed: list[list[bool]] | None = None) -> torch.Tensor:
