@@ -13,6 +13,7 @@ from goalgebra.translators.pretrain import (
     batch,
     build_corpus,
     corrupted_spans,
+    docstrings,
     example,
     excluded,
     load_weights,
@@ -93,6 +94,54 @@ def test_excluded_by_hand(sentence, out):
 
 def test_building_the_corpus_twice_gives_the_same_text():
     assert build_corpus(200, ("numpy",))[1]["sha256"] == build_corpus(200, ("numpy",))[1]["sha256"]
+
+
+NESTED = '''"""Module."""
+import os
+if os.sep:
+    def a():
+        """In an if."""
+        def inner():
+            "Nested, single quotes."
+try:
+    class B:
+        """In a try."""
+        async def c(self):
+            """Async."""
+except ImportError:
+    def d():
+        """In a handler."""
+else:
+    pass
+finally:
+    def e():
+        """In finally."""
+match os.name:
+    case "posix":
+        def f():
+            """In a case."""
+    case _:
+        pass
+with open(os.devnull) as handle:
+    def g():
+        """In a with."""
+x = lambda: "not a docstring"
+def h():
+    y = 1
+    """After a statement: not a docstring."""
+'''
+
+
+def test_docstrings_come_in_ast_walks_order_from_every_statement_list(tmp_path):
+    """The oracle walks every node (ast.walk); the module visits statements only."""
+    import ast
+
+    path = tmp_path / "nested.py"
+    path.write_text(NESTED)
+    kinds = (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)
+    expected = [ast.get_docstring(node) for node in ast.walk(ast.parse(NESTED))
+                if isinstance(node, kinds) and ast.get_docstring(node)]
+    assert len(expected) == 9 and list(docstrings(str(path))) == expected
 
 
 def test_a_corpus_from_no_installed_package_is_refused():

@@ -34,6 +34,7 @@ import importlib.util
 import os
 import re
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 
@@ -148,17 +149,28 @@ def package_files(package: str) -> list[str]:
     return files
 
 
+HOLDS_STATEMENTS = (ast.stmt, ast.excepthandler, ast.match_case)
+
+
 def docstrings(path: str) -> Iterator[str]:
     try:
         with open(path, encoding="utf-8") as f:
             tree = ast.parse(f.read())
     except (SyntaxError, UnicodeDecodeError, ValueError, OSError):
         return
-    for node in ast.walk(tree):
+    # ast.walk's breadth-first order over the statements alone: a docstring's owner is a
+    # statement (or the module), and statements hold statements only in their lists, so the
+    # expressions (most of the tree, ~60% of the time ast.walk took) are never visited
+    queue = deque([tree])
+    while queue:
+        node = queue.popleft()
         if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
             text = ast.get_docstring(node)
             if text:
                 yield text
+        for _, value in ast.iter_fields(node):
+            if isinstance(value, list):
+                queue.extend(v for v in value if isinstance(v, HOLDS_STATEMENTS))
 
 
 def build_corpus(limit: int, packages: tuple[str, ...] = CORPUS_PACKAGES
