@@ -33,7 +33,13 @@ STAGES, SEQUENCES = "goalgebra/values/stages.py", "goalgebra/core/sequences.py"
 ALGEBRA, T_SEQ = "goalgebra/core/algebra.py", ["tests/test_sequences.py"]
 QNETS, T_QNETS = "goalgebra/values/qnets.py", ["tests/test_qnets.py"]
 REPRODUCE = "goalgebra/experiments/reproduce.py"
-T_PLANS = ["tests/test_cli_smoke.py::test_reproduce_with_every_preset_plans_and_reports"]
+EXECUTOR, POINTER = "goalgebra/experiments/executor.py", "goalgebra/translators/pointer.py"
+PRETRAIN = "goalgebra/translators/pretrain.py"
+T_WAITS = ["tests/test_executor.py::test_a_job_waits_for_the_job_that_makes_its_inputs"]
+T_KEPT = ["tests/test_pointer.py::test_a_frozen_encoder_reads_a_mission_once_until_a_weight_"
+          "is_written"]
+T_DOCSTRINGS = ["tests/test_pretrain.py::test_docstrings_come_in_ast_walks_order_from_every_"
+                "statement_list"]
 PHRASE, READING = "goalgebra/translators/phrase.py", "goalgebra/translators/reading.py"
 T_READER = ["tests/test_models.py::test_a_phrase_translator_loaded_for_reading_reads_as_the_"
             "whole_one"]
@@ -231,8 +237,32 @@ MUTANTS = [
      "return bool(config.difficulty_trials) or any(", "return False and any(", T_REPRODUCE),
     ("reproduce: a longer pretraining taken as asked", REPRODUCE,
      "if step > config.pretrain_steps:", "if False:", T_REPRODUCE),
-    ("reproduce: the pretraining made whatever the time limit", REPRODUCE,
-     "pretrained = not needed or fits(", "pretrained = True or fits(", T_PLANS),
+    ("reproduce: the values and the pretraining made whatever the time limit", REPRODUCE,
+     "            return fits(time.perf_counter() - start, jobs[k].cost, time_limit)",
+     "            return jobs[k].makes is not None or fits(time.perf_counter() - start, "
+     "jobs[k].cost, time_limit)",
+     ["tests/test_reproduce.py::test_reproduce_on_a_tiny_budget_writes_the_report_and_"
+      "resumes"]),
+    ("reproduce: a job started before what it reads is made", REPRODUCE,
+     "ready=lambda k: jobs[k].needs <= made)", "ready=lambda k: True)",
+     ["tests/test_reproduce.py::test_the_values_and_the_pretraining_are_jobs_that_their_"
+      "readers_wait_for"]),
+    ("executor: a job not ready started anyway", EXECUTOR,
+     "i = next((i for i in waiting if ready is None or ready(i)), None)",
+     "i = next((i for i in waiting), None)", T_WAITS),
+    ("executor: the pool not refilled after the caller files a result", EXECUTOR,
+     "                fill()  # what the caller filed may have made a waiting job ready\n",
+     "", T_WAITS),
+    ("pointer: a mission's states kept after the encoder's weights are written", POINTER,
+     "versions = tuple(p._version for p in parameters) if fixed else None",
+     "versions = () if fixed else None", T_KEPT),
+    ("pointer: a mission's states kept under dropout", POINTER,
+     "fixed = not grad and not encoder.training", "fixed = not grad", T_KEPT),
+    ("corpus: the docstrings of a handler's or a case's statements left out", PRETRAIN,
+     "HOLDS_STATEMENTS = (ast.stmt, ast.excepthandler, ast.match_case)",
+     "HOLDS_STATEMENTS = (ast.stmt,)", T_DOCSTRINGS),
+    ("corpus: docstrings in depth-first order", PRETRAIN,
+     "node = queue.popleft()", "node = queue.pop()", T_DOCSTRINGS),
     ("phrase: the words trained on never kept", READING,
      "self.trained_words.update(self.subword_ids(mission))", "pass", T_PHRASE),
     ("phrase: the words trained on taken for the untrained", READING,

@@ -539,13 +539,13 @@ def _reproduce_options(p: argparse.ArgumentParser) -> None:
     from goalgebra.experiments.reproduce import PRESETS, ReproduceConfig
     from goalgebra.options import add_options
 
-    p.description = ("quick (the default): the paper's effects with fewer trials, about 25 "
+    p.description = ("quick (the default): the paper's effects with fewer trials, about 10 "
                      "minutes on 2 cores; paper: everything, 10 trials a setting, hours. "
                      "Resumes where it stopped.")
     p.add_argument("--preset", default="quick", choices=list(PRESETS),
                    help="quick or paper (default: quick)")
     add_options(p, ReproduceConfig, PRESETS["quick"],
-                skip=("preset", "inits", "feedbacks", "distractors"))
+                skip=("preset", "inits", "feedbacks", "control_feedbacks", "distractors"))
     _executor_options(p)
     p.add_argument("--out", default=os.path.join("runs", "reproduce"), metavar="DIR",
                    help="folder for everything (default: runs/reproduce)")

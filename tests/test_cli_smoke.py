@@ -2,6 +2,7 @@
 refusals a first-time user meets, each in one line with exit status 2."""
 
 import os
+import re
 
 import pytest
 
@@ -90,12 +91,12 @@ def test_baseline_with_every_preset(capsys, work, preset):
 
 @pytest.mark.parametrize("preset", ["quick", "paper"])
 def test_reproduce_with_every_preset_plans_and_reports(capsys, work, preset):
-    """Under a time limit of 0 no job starts, nor the control's pretraining (minutes): the
-    preset's grid is planned, the report written, and ``plot`` redraws the folder."""
+    """Under a time limit of 0 no job starts, the control's pretraining (minutes) among them:
+    the preset's grid is planned, the report written, and ``plot`` redraws the folder."""
     out = f"r-{preset}"
     said = goalgebra(capsys, "reproduce", "--preset", preset, "--values", "exact",
                      "--time-limit", "0", "--executor", "inline", "--out", out)
-    assert "the control's pretraining not started" in said
+    assert re.search(r"time limit: \d+ jobs not started", said)
     assert os.path.exists(os.path.join(out, "REPORT.md"))
     assert not os.path.exists(os.path.join(out, "pretrained"))
     goalgebra(capsys, "plot", out)

@@ -52,6 +52,23 @@ def test_a_job_not_admitted_at_its_turn_never_starts(executor):
     assert done == {0: None} and asked == [0, 1, 2]
 
 
+@pytest.mark.parametrize("executor,order", [("inline", [0, 1, 2]), ("process", [2, 0, 1])])
+def test_a_job_waits_for_the_job_that_makes_its_inputs(executor, order):
+    """Job 1 reads what job 0 makes: it starts only once job 0 is yielded (on two workers job 2
+    goes before it, and job 0, the last one running, must still start it); job 3 is never
+    ready and never starts."""
+    made = set()
+
+    def ready(i: int) -> bool:
+        return i != 3 and (i != 1 or 0 in made)
+    seen = []
+    for i, _ in run_jobs(time.sleep, [(0.4,), (0.0,), (0.0,), (0.0,)], executor, workers=2,
+                         ready=ready):
+        seen.append(i)
+        made.add(i)
+    assert seen == order
+
+
 def test_an_unknown_executor_is_refused():
     with pytest.raises(ValueError, match="executor must be one of"):
         list(run_jobs(trial_job, [(TINY, 0, "exact", None)], "threads"))

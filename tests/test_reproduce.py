@@ -50,7 +50,8 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     config = ReproduceConfig(trials=1, control_trials=1, control_tasks=2, control_max_steps=2,
                              control_check_every=1, inits=("pretrained",),
                              feedbacks=("logic",), values="exact", difficulty_trials=1,
-                             difficulty_max_steps=2, baseline_trials=1, baseline_tasks=1,
+                             difficulty_tasks=3, difficulty_max_steps=2, baseline_trials=1,
+                             baseline_tasks=1,
                              baseline_max_steps=40, extended_trials=0, pretrain_steps=1,
                              pretrain_sentences=64)
     config = dataclasses.replace(config, trials=1)
@@ -59,9 +60,10 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
     home = str(tmp_path / "translator")  # where follow would look
     stopped = reproduce(config, out, executor="inline", log=lines.append,
                         translator_home=home, time_limit=0)  # no job fits: none starts
-    assert lines[-1].startswith("time limit: 39 jobs not started (about 0 min of one core")
+    # the pretraining, then what reads it: the control's trial and 3 tasks learned alone
+    assert lines[-1].startswith("time limit: 10 jobs not started (about 0 min of one core")
     assert "**Not finished**: stopped at its time limit" in Path(stopped).read_text()
-    assert json.loads(Path(out, "metadata.json").read_text())["jobs_left"] == 39
+    assert json.loads(Path(out, "metadata.json").read_text())["jobs_left"] == 10
     assert not load_trials(os.path.join(out, "serial", "best-pretrained-logic-d1"))
     lines.clear()
     report = reproduce(config, out, executor="inline", log=lines.append, translator_home=home)
@@ -82,7 +84,7 @@ def test_reproduce_on_a_tiny_budget_writes_the_report_and_resumes(tmp_path):
         "pickup_red and pickup_ball", "pickup_ball and pickup_red")
     again = []
     reproduce(config, out, executor="inline", log=again.append, translator_home=home)
-    assert "0 jobs to run: 0 serial, 0 baseline, 0 difficulty" in again
+    assert "0 jobs to run: 0 making, 0 serial, 0 baseline, 0 difficulty" in again
     assert f"pretraining: reusing the finished denoise run in {out}/pretrained/denoise" in again
 
 
@@ -202,3 +204,39 @@ def test_a_pretraining_longer_than_asked_is_refused_not_relabelled(tmp_path, mon
     with pytest.raises(ValueError, match="pretrained for 300 steps, more than the 100 asked"):
         experiments.ensure_pretraining(str(tmp_path), ReproduceConfig(pretrain_steps=100),
                                        lambda line: None)
+
+
+def test_the_values_and_the_pretraining_are_jobs_that_their_readers_wait_for(tmp_path,
+                                                                              monkeypatch):
+    """Made beside the jobs that need neither (both cores busy from the start): at the start
+    only the jobs that read no learned values and no pretraining are ready."""
+    config = ReproduceConfig(trials=1, control_trials=1, difficulty_tasks=3,
+                             baseline_tasks=1, extended_trials=0)
+    seen = {}
+
+    def run_nothing(fn, jobs, executor, workers, address, admit, ready):
+        seen["jobs"], seen["ready"] = jobs, [ready(k) for k in range(len(jobs))]
+        return iter(())
+    monkeypatch.setattr(experiments, "run_jobs", run_nothing)
+    reproduce(config, str(tmp_path / "out"), executor="inline", log=print,
+              translator_home=str(tmp_path / "home"))
+
+    def name(kind, args):
+        if kind == "making":
+            return args[0]
+        if kind == "serial":
+            return args[4]
+        if kind == "difficulty":
+            return f"difficulty-{args[0].design}-{args[2]}"
+        return kind
+    ready = {name(*job): r for job, r in zip(seen["jobs"], seen["ready"], strict=True)}
+    assert [name(*job) for job in seen["jobs"][:2]] in (["pretraining", "d1"],
+                                                        ["d1", "pretraining"])
+    waiting = sorted(k for k, r in ready.items() if not r)
+    assert waiting == ["best-pretrained-env-d1", "best-random-env-d1",
+                       "control-pretrained-logic-d1",
+                       "difficulty-seq2seq-pickup_red and pickup_ball",
+                       "difficulty-seq2seq-pickup_red and pickup_box",
+                       "difficulty-seq2seq-pickup_red and pickup_key"]
+    assert ready["control-random-logic-d1"] and ready["baseline"] and ready["d1"]
+    assert len(ready) == 2 + 4 + 2 + 1 + 2 * 3

@@ -5,7 +5,8 @@ default, one job per core), a Ray cluster (``pip install goalgebra[ray]``), or t
 
 Each job is seeded by its own arguments, so the same jobs give the same results on every
 executor (each runs with one torch thread). Jobs start in their order, one as each worker
-frees, so that ``admit`` can decide at that moment whether a job still starts (a time limit).
+frees, so that ``admit`` can decide at that moment whether a job still starts (a time limit);
+a job whose inputs another job makes (``ready`` False) waits, and later ones go before it.
 """
 
 from __future__ import annotations
@@ -47,19 +48,29 @@ def _exit_with_parent(parent: int) -> None:
 
 
 def run_jobs(fn: Callable, jobs: Sequence[tuple], executor: str = "process", workers: int = 2,
-             address: str | None = None, admit: Callable[[int], bool] | None = None
-             ) -> Iterator[tuple[int, Any]]:
+             address: str | None = None, admit: Callable[[int], bool] | None = None,
+             ready: Callable[[int], bool] | None = None) -> Iterator[tuple[int, Any]]:
     """Yield ``(index, fn(*jobs[index]))`` as each job finishes. ``fn`` must be importable
     (a module-level function) for the process pool and Ray. ``admit(index)``, asked when a
-    job's turn comes, False: that job is left out (never started, never yielded)."""
+    job's turn comes, False: that job is left out (never started, never yielded).
+    ``ready(index)`` False: the job's inputs are not made yet; it keeps its turn and the first
+    ready job after it starts instead (asked again as each job finishes, so a job that makes
+    another's inputs must be yielded before that one is ready). Jobs never ready are not
+    started."""
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, not {executor!r}")
     if not jobs:
         return
-    turns = iter(range(len(jobs)))
+    waiting = list(range(len(jobs)))
 
     def next_job() -> int | None:
-        return next((i for i in turns if admit is None or admit(i)), None)
+        while True:
+            i = next((i for i in waiting if ready is None or ready(i)), None)
+            if i is None:
+                return None
+            waiting.remove(i)
+            if admit is None or admit(i):
+                return i
     if executor == "inline":
         while (i := next_job()) is not None:
             yield i, _one_thread(fn, jobs[i])
@@ -89,6 +100,7 @@ def _process_pool(fn: Callable, jobs: Sequence[tuple], workers: int,
                 fill()  # before yielding: no worker waits on the caller
                 for i, future in finished:
                     yield i, future.result()
+                fill()  # what the caller filed may have made a waiting job ready
         except BaseException:
             for future in pending:
                 future.cancel()

@@ -1,19 +1,20 @@
 """The paper's experiments end to end: ``goalgebra reproduce``.
 
     value functions (train-values, or a finished run found in OUT/values)
-      -> the control's pretraining (BART's denoising on docstrings, or a finished one found in
-         OUT/pretrained/denoise)
-      -> the grid: translator {pretrained, random} x feedback {env, logic} x distractors
-         {1, 4}, for the best design and the paper-faithful control, tasks learned in series
-      -> translation difficulty (each task learned alone, Fig. 4)
-      -> the non-compositional baseline (Fig. 3f), when the preset runs it
+    the control's pretraining (BART's denoising on docstrings, or a finished one found in
+      OUT/pretrained/denoise)
+    the grid: translator {pretrained, random} x feedback {env, logic} x distractors {1, 4},
+      for the best design and the paper-faithful control, tasks learned in series
+    translation difficulty (each task learned alone, Fig. 4)
+    the non-compositional baseline (Fig. 3f), when the preset runs it
       -> figures, the headline table, OUT/REPORT.md
 
-Every trial is an independent job (``executor``: both cores by default) appended to
-its setting's folder as it finishes, so an interrupted run resumes where it stopped and never
-counts a trial twice. Two presets: ``quick`` (the README's first command: the paper's effects
-with fewer trials, about 30 minutes on the 2-core CPU) and ``paper`` (everything, 10
-trials, hours).
+Every trial is an independent job (``executor``: both cores by default) appended to its
+setting's folder as it finishes, so an interrupted run resumes where it stopped and never
+counts a trial twice. The value functions and the pretraining are jobs too, run beside the
+jobs that read neither; a job that reads one waits until it is made. Two presets: ``quick``
+(the README's first command: every piece at a small scale, about 10 minutes on the 2-core
+CPU) and ``paper`` (everything, 10 trials, hours).
 """
 
 from __future__ import annotations
@@ -61,19 +62,24 @@ from goalgebra.values.exact import ExactValues
 class ReproduceConfig:
     preset: str = setting("quick", "settings preset", choices=("quick", "paper"))
     trials: int = setting(3, "trials per setting of the best design", minimum=1)
-    control_trials: int = setting(2, "trials per setting of the paper-faithful control",
+    control_trials: int = setting(1, "trials per setting of the paper-faithful control",
                                   minimum=0)
     inits: tuple = setting(("pretrained", "random"), "translator initialisations")
     feedbacks: tuple = setting(("logic", "env"), "feedbacks")
+    # quick: the control's env-feedback trials cost 1.4x its logic ones and learned nothing
+    # more in quick (RESULTS); the best design runs both feedbacks
+    control_feedbacks: tuple = setting(("logic",), "feedbacks of the paper-faithful control")
     distractors: tuple = setting((1,), "distractors per room (4 needs its own value functions)")
     # quick: 3 tasks, capped at 100 steps, checked every 10 (at 5 x 60 checked every 20, the
     # faithful control at lr 1e-5 hit the cap in 70-90% of its tasks: nothing to compare)
     control_tasks: int = setting(3, "tasks in series for the control (18: all)", minimum=2)
     control_max_steps: int = setting(100, "the control's step cap per task", minimum=1)
     control_check_every: int = setting(10, "the control's steps between checks", minimum=1)
-    # quick: 100 steps, 5 minutes on both cores (what a few hundred steps read before
-    # fine-tuning moves with rounding alone: 0-8 of the 18 missions, RESULTS)
-    pretrain_steps: int = setting(100, "the control's pretraining (denoising): optimizer steps",
+    # quick: 40 steps, ~4 minutes of one core beside other jobs (what a few hundred steps
+    # read before fine-tuning moves with the starting weights alone: 0-8 of the 18 missions,
+    # RESULTS; 100 steps read 1 of 18 in quick, so quick's control shows the path, not the
+    # effect)
+    pretrain_steps: int = setting(40, "the control's pretraining (denoising): optimizer steps",
                                   minimum=1)
     pretrain_sentences: int = setting(50_000, "the control's pretraining: corpus sentences at "
                                               "most", minimum=1)
@@ -81,11 +87,14 @@ class ReproduceConfig:
                                      "or exact ones", choices=("learned", "exact"))
     value_steps: int = setting(300_000, "train-values env steps at most", minimum=1)
     difficulty_trials: int = setting(1, "Fig. 4: trials per task learned alone", minimum=0)
+    difficulty_tasks: int = setting(6, "Fig. 4: tasks learned alone, the first of the 18 "
+                                       "conjunctions (colour by colour, each of the three "
+                                       "types once)", minimum=1)
     difficulty_max_steps: int = setting(60, "Fig. 4: steps per task at most", minimum=1)
     baseline_trials: int = setting(1, "Fig. 3f: trials of the non-compositional baseline",
                                    minimum=0)
-    baseline_tasks: int = setting(4, "Fig. 3f: tasks in series for the baseline", minimum=1)
-    baseline_max_steps: int = setting(4_000, "Fig. 3f: the baseline's step cap per task (the "
+    baseline_tasks: int = setting(2, "Fig. 3f: tasks in series for the baseline", minimum=1)
+    baseline_max_steps: int = setting(2_000, "Fig. 3f: the baseline's step cap per task (the "
                                              "paper's: 20,000)", minimum=1)
     extended_trials: int = setting(1, "trials of the phrase translator on the whole language "
                                       "(18 conjunctions, then 6 extended missions; logic "
@@ -94,13 +103,17 @@ class ReproduceConfig:
 
     def __post_init__(self):
         validate(self)
+        if self.difficulty_tasks > len(CONJUNCTIONS):
+            raise ValueError(f"difficulty_tasks is at most {len(CONJUNCTIONS)}, not "
+                             f"{self.difficulty_tasks}")
 
 
 PRESETS: dict[str, ReproduceConfig] = {
     "quick": ReproduceConfig(),
     "paper": ReproduceConfig(preset="paper", trials=10, control_trials=10, pretrain_steps=300,
-                             distractors=(1, 4), control_tasks=18, control_max_steps=300,
-                             control_check_every=100, difficulty_trials=10,
+                             distractors=(1, 4), control_feedbacks=("logic", "env"),
+                             control_tasks=18, control_max_steps=300,
+                             control_check_every=100, difficulty_tasks=18, difficulty_trials=10,
                              difficulty_max_steps=300, baseline_trials=10, baseline_tasks=18,
                              baseline_max_steps=20_000, extended_trials=5),
 }
@@ -147,7 +160,7 @@ def grid(config: ReproduceConfig, out: str) -> list[Setting]:
         if trials == 0:
             continue
         for d in config.distractors:
-            for feedback in config.feedbacks:
+            for feedback in config.feedbacks if design == "best" else config.control_feedbacks:
                 for init in config.inits:
                     if design == "control":
                         serial = control_config(config, init, feedback, d, out)
@@ -181,22 +194,27 @@ def values_needed(settings: list[Setting], out: str) -> list[str]:
     return sorted({s.values for s in settings if s.values != "exact" and left(s)})
 
 
+def values_folder(out: str, distractors: int, seed: int) -> str:
+    """Where a reproduce folder keeps its learned values for ``distractors``."""
+    return os.path.join(out, "values", f"d{distractors}-s{seed}")
+
+
 def ensure_values(out: str, distractors: int, config: ReproduceConfig,
                   log: Callable[[str], None]) -> str:
-    """The folder of a finished train-values run for ``distractors``: reused if finished,
-    resumed if started, else trained (default preset, seed ``config.seed``)."""
+    """Make sure ``out`` holds a finished train-values run for ``distractors``: reused if
+    finished, resumed if started, else trained (default preset, seed ``config.seed``).
+    Returns a line saying which."""
 
-    folder = os.path.join(out, "values", f"d{distractors}-s{config.seed}")
-    if storage.has_version(folder) and load_run(folder).meta["finished"]:
-        log(f"values: reusing the finished run in {folder}")
-        return folder
+    folder = values_folder(out, distractors, config.seed)
+    if (line := made_already(f"d{distractors}", out, config)) is not None:
+        return line
     log(f"values: training {distractors}-distractor value functions in {folder}")
     start = time.perf_counter()
     train(make_config(num_distractors=distractors, seed=config.seed,
                       max_steps=config.value_steps), folder,
           resume=storage.has_version(folder), progress=False, log=log)
-    log(f"values: done in {time.perf_counter() - start:.0f} s")
-    return folder
+    return f"values: {distractors}-distractor value functions done in " \
+           f"{time.perf_counter() - start:.0f} s"
 
 
 # --- the control's pretraining -------------------------------------------------------------------
@@ -222,20 +240,45 @@ def pretraining_steps_done(out: str, config: ReproduceConfig) -> int:
 
 
 def ensure_pretraining(out: str, config: ReproduceConfig, log: Callable[[str], None]) -> str:
-    """The folder of the control's finished pretraining: reused if finished, resumed if
-    started, else made (``goalgebra pretrain``'s denoise preset, ``config.pretrain_steps``)."""
+    """Make sure ``out`` holds the control's finished pretraining: reused if finished, resumed
+    if started, else made (``goalgebra pretrain``'s denoise preset, ``config.pretrain_steps``).
+    Returns a line saying which."""
     folder = pretraining_folder(out)
     # saved (and a line logged) every 25 steps: a few minutes of one core each
     wanted = pretrain.make_config(CONTROL_PRETRAINING, steps=config.pretrain_steps,
                                   sentences=config.pretrain_sentences, checkpoint_every=25)
-    if pretraining_steps_done(out, config) == wanted.steps:
-        log(f"pretraining: reusing the finished {CONTROL_PRETRAINING} run in {folder}")
-        return folder
+    if (line := made_already("pretraining", out, config)) is not None:
+        return line
     log(f"pretraining: {CONTROL_PRETRAINING}, {wanted.steps:,} steps, in {folder}")
     model, tokenizer = minilm_encoder_decoder(pretrained=True, seed=wanted.seed)
     meta = pretrain.pretrain(wanted, folder, model, tokenizer, log=log)
-    log(f"pretraining: done in {meta['seconds']:.0f} s")
-    return folder
+    return f"pretraining: {CONTROL_PRETRAINING} done in {meta['seconds']:.0f} s"
+
+
+def made_already(what: str, out: str, config: ReproduceConfig) -> str | None:
+    """A line saying that ``out`` holds ``what`` (``"pretraining"``, ``"d{N}"``) finished, or
+    None."""
+    if what == "pretraining":
+        if pretraining_steps_done(out, config) == config.pretrain_steps:
+            return f"pretraining: reusing the finished {CONTROL_PRETRAINING} run in " \
+                   f"{pretraining_folder(out)}"
+        return None
+    folder = values_folder(out, int(what[1:]), config.seed)
+    if storage.has_version(folder) and load_run(folder).meta["finished"]:
+        return f"values: reusing the finished run in {folder}"
+    return None
+
+
+def making_job(what: str, out: str, config: ReproduceConfig, verbose: bool) -> str:
+    """What the grid's jobs read, made as a job of its own: ``"pretraining"`` or the learned
+    values ``"d{N}"``; with ``verbose``, their progress is printed from the process that
+    makes them."""
+    def log(line: str) -> None:
+        if verbose:
+            print(line, flush=True)
+    if what == "pretraining":
+        return ensure_pretraining(out, config, log)
+    return ensure_values(out, int(what[1:]), config, log)
 
 
 # --- translation difficulty (Fig. 4) -------------------------------------------------------------
@@ -282,7 +325,7 @@ def difficulty_jobs(config: ReproduceConfig, out: str) -> list[tuple[str, tuple]
         check = base.finetune.check_every if design == "best" else config.control_check_every
         tune = dataclasses.replace(base.finetune, feedback="logic", solved_by="equivalence",
                                    check_episodes=0, max_steps=config.difficulty_max_steps)
-        for task in CONJUNCTIONS:
+        for task in CONJUNCTIONS[:config.difficulty_tasks]:
             for t in range(config.difficulty_trials):
                 jobs.append((design, (base.translator, tune, task, t, check, config.seed)))
     return jobs
@@ -316,9 +359,10 @@ BASELINE_STEP_S = 0.017
 CONTROL_STEP_S = {("env", "pretrained"): 0.5, ("env", "random"): 0.58,
                   ("logic", "pretrained"): 0.5, ("logic", "random"): 0.56}
 BEST_TASK_S = {"env": 0.1, "logic": 0.05}
-# A step of the control's pretraining on both cores (2026-12-22, alone: bf16 2.0 s, fp32
-# 3.9-4.3 s; 2026-12-21, fp32: 100 steps in 295 s).
-PRETRAIN_STEP_S = 2.0
+# A step of the control's pretraining on one core (2026-12-22, fp32: 4.0 s a step), and a
+# default train-values run (60k-90k env steps, one core: 70-220 s in RESULTS).
+PRETRAIN_STEP_S = 4.0
+VALUES_S = 150.0
 # Under a time limit a job starts only while 1.75x its estimated cost fits in the time left:
 # the same setting's control trials vary by up to 1.8x in wall time.
 COST_MARGIN = 1.75
@@ -372,38 +416,37 @@ def reproduce(config: ReproduceConfig, out: str, executor: str = "process", work
         meta = metadata(config)  # once: its "started" is this run's start
         storage.write_json(os.path.join(out, "metadata.json"), meta)
         settings = grid(config, out)
-        values = {name: ensure_values(out, int(name[1:]), config, log)
-                  for name in values_needed(settings, out)}
-        # the pretraining is made only where it fits the time limit, as a job would be;
-        # else the jobs that fine-tune it wait for the next call
-        needed = pretraining_needed(settings, config)
-        left = PRETRAIN_STEP_S * (config.pretrain_steps - pretraining_steps_done(out, config)) \
-            if needed else 0.0
-        pretrained = not needed or fits(time.perf_counter() - start, left, time_limit)
-        if needed and pretrained:
-            ensure_pretraining(out, config, log)
-        elif needed:
-            log(f"time limit: the control's pretraining not started (about {spoken(left)}); "
-                "nor the jobs that use it")
-        values["exact"] = "exact"
-        jobs = _grid_jobs(settings, values, out, locks, log is print, pretrained) \
+        # the values and the pretraining are jobs too, made beside the jobs that need
+        # neither; a job that reads one waits until it is made
+        reads = values_needed(settings, out)
+        values = {"exact": "exact", **{name: values_folder(out, int(name[1:]), config.seed)
+                                       for name in reads}}
+        reads += ["pretraining"] if pretraining_needed(settings, config) else []
+        made = {"exact"}
+        for what in reads:
+            if (line := made_already(what, out, config)) is not None:
+                log(line)
+                made.add(what)
+        jobs = _making_jobs([w for w in reads if w not in made], out, config, settings, made,
+                            log is print) \
+            + _grid_jobs(settings, values, out, locks, log is print, "pretraining" in made) \
             + _difficulty_jobs(config, out) + _baseline_jobs(config, out, locks, log is print)
-        jobs.sort(key=lambda job: job.cost, reverse=True)  # the longest first: no idle tail
+        # what others read first, then the longest first: no idle tail
+        jobs.sort(key=lambda job: (job.makes is None, -job.cost))
         log(f"{len(jobs)} jobs to run: " + ", ".join(
-            f"{sum(j.kind == k for j in jobs)} {k}" for k in ("serial", "baseline",
+            f"{sum(j.kind == k for j in jobs)} {k}" for k in ("making", "serial", "baseline",
                                                             "difficulty")))
         progress = Progress([j.cost for j in jobs], log)
-        left_out: list[Job] = []
+        finished: set[int] = set()
 
         def admit(k: int) -> bool:
-            if (pretrained or not jobs[k].pretrained) and \
-                    fits(time.perf_counter() - start, jobs[k].cost, time_limit):
-                return True
-            left_out.append(jobs[k])
-            return False
+            return fits(time.perf_counter() - start, jobs[k].cost, time_limit)
         for k, result in run_jobs(run_job, [(j.kind, j.args) for j in jobs], executor,
-                                  workers, address, admit):
+                                  workers, address, admit,
+                                  ready=lambda k: jobs[k].needs <= made):
+            finished.add(k)
             progress(k, jobs[k].done(result))
+        left_out = [j for k, j in enumerate(jobs) if k not in finished]
         if left_out:
             log(f"time limit: {len(left_out)} jobs not started (about "
                 f"{spoken(sum(j.cost for j in left_out))} of one core's work); the same "
@@ -431,11 +474,12 @@ def write_outputs(out: str) -> str:
 class Job:
     """One independent job of the run, and how to file its result."""
 
-    kind: str  # serial | difficulty | baseline
+    kind: str  # making | serial | difficulty | baseline
     args: tuple
     cost: float  # rough seconds on one core (above), to start the longest first
     done: Callable[[dict], str]  # files the result, returns a progress line
-    pretrained: bool = False  # whether it fine-tunes the control's pretraining
+    needs: frozenset = frozenset()  # what it reads that other jobs make ("d1", "pretraining")
+    makes: str | None = None  # what it makes for others
 
 
 def run_job(kind: str, args: tuple) -> dict:
@@ -444,8 +488,31 @@ def run_job(kind: str, args: tuple) -> dict:
         return trial_job(*args)
     if kind == "difficulty":
         return difficulty_job(*args)
+    if kind == "making":
+        return making_job(*args)
 
     return baseline_trial(*args)
+
+
+def _making_jobs(makes: list[str], out: str, config: ReproduceConfig,
+                 settings: list[Setting], made: set[str], verbose: bool) -> list[Job]:
+    """A job for each of the values and the pretraining the grid reads; once one is made its
+    name joins ``made`` (so the jobs that read it may start), and once the pretraining is, the
+    settings that fine-tune it are checked against their folders."""
+    def filed(line: str, what: str) -> str:
+        if what == "pretraining":
+            for s in settings:
+                if s.design == "control" and s.config.translator.pretraining:
+                    check_config(s.config, os.path.join(out, "serial", s.name))
+        made.add(what)
+        return line
+    jobs = []
+    for what in makes:
+        cost = VALUES_S if what != "pretraining" else \
+            PRETRAIN_STEP_S * (config.pretrain_steps - pretraining_steps_done(out, config))
+        jobs.append(Job("making", (what, out, config, verbose), cost,
+                        lambda line, what=what: filed(line, what), makes=what))
+    return jobs
 
 
 def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack,
@@ -475,7 +542,8 @@ def _grid_jobs(settings: list[Setting], values: dict, out: str, locks: ExitStack
                 add_trial(folder, record)
                 return f"{name} trial {i}: steps {record['steps']}"
             args = (s.config, i, values[s.values], save, s.name if verbose else None)
-            jobs.append(Job("serial", args, cost, filed, uses_pretraining))
+            needs = {s.values} | ({"pretraining"} if uses_pretraining else set())
+            jobs.append(Job("serial", args, cost, filed, frozenset(needs)))
     return jobs
 
 
@@ -509,8 +577,8 @@ def _difficulty_jobs(config: ReproduceConfig, out: str) -> list[Job]:
         # the control learns a task alone in tens of steps (quick: right at step 0-60)
         cost = args[1].max_steps * CONTROL_STEP_S["logic", args[0].init] if design == "paper" \
             else BEST_TASK_S["logic"]
-        jobs.append(Job("difficulty", args, cost, filed,
-                        bool(getattr(args[0], "pretraining", None))))
+        needs = {"pretraining"} if getattr(args[0], "pretraining", None) else set()
+        jobs.append(Job("difficulty", args, cost, filed, frozenset(needs)))
     return jobs
 
 
