@@ -2,6 +2,7 @@
 that no longer runs would leave RESULTS.md's commands unrepeatable."""
 
 import csv
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -74,6 +75,9 @@ def test_the_study_scripts_run(tiny_values, tmp_path):
     script("sequences_study.py", "--episodes", "1", "--read-episodes", "1", "--limit", "3",
            "--learned", f"{tiny_values}:1", "--translators", model, "--out", str(tmp_path / "seq"))
     assert "| learned (d1-s0) | lookahead | 1 |" in (tmp_path / "seq" / "SEQUENCES.md").read_text()
+    failed = json.loads(script("values_failures.py", tiny_values, "--episodes", "2"))
+    ends = failed["failures, net, rooms 0"]  # the failed episodes of evaluate's 36 rooms
+    assert sum(ends.values()) == round(36 * (1 - failed["net, rooms 0"]))
     script("free_wording_study.py", model, "--limit", "20", "--out", str(tmp_path / "free"))
     assert (tmp_path / "free" / "by_form.csv").exists()
     with open(tmp_path / "free" / "other_sets.csv") as f:

@@ -89,6 +89,18 @@ def test_td_targets_are_the_hand_computed_ones(double):
                                                                         torch.tensor(want)))
 
 
+def test_advantage_learning_lowers_each_target_by_alpha_times_the_actions_advantage():
+    """With action_gap alpha the loss's targets are the TD targets less alpha x (max_a Q'(s, a)
+    - Q'(s, a taken)) under the target network: actions 2, 2, 3, 3, 3, 3 taken, where Q' is
+    3.0 (its max) and 0.5, so rows 0-1 keep their targets and rows 2-5 lose 0.4 x 2.5."""
+    config = DQNConfig(gamma=0.9, rbar_min=-0.5, action_gap=0.4)
+    plain = td_targets(hand_learner(), hand_batch(), config)[2]
+    lowered = plain - torch.tensor([0.0, 0.0, 1.0, 1.0, 1.0, 1.0])[:, None]
+    loss, _ = td_loss(hand_learner(), hand_batch(), config)
+    taken = torch.tensor([Q_ONLINE[a] for a in (2, 2, 3, 3, 3, 3)])[:, None].expand(6, 11)
+    torch.testing.assert_close(loss, torch.nn.functional.smooth_l1_loss(taken, lowered))
+
+
 def test_td_targets_relabel_with_the_goal_buffer_when_given_one():
     config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=False)
     only_blue_key = np.zeros(NUM_GOALS, dtype=bool)

@@ -76,6 +76,10 @@ class DQNConfig:
     target_every: int = setting(1_000, "updates between hard target copies (tau 0)",
                                 minimum=1)
     grad_clip: float = setting(10.0, "gradient norm clip", above=0)
+    action_gap: float = setting(0.0, "advantage learning's alpha (Bellemare et al. 2016): "
+                                     "each target lowered by alpha x the action's advantage "
+                                     "under the target network, which widens the gaps a "
+                                     "greedy policy reads; 0: plain Q-learning", minimum=0)
     eps_start: float = setting(1.0, "initial exploration rate", minimum=0)
     eps_end: float = setting(0.05, "final exploration rate", minimum=0)
     eps_steps: int = setting(60_000, "env steps over which epsilon anneals", minimum=1)
@@ -234,8 +238,15 @@ def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
         return None
     rows, goals, target = targets
     actions = torch.as_tensor(batch["action"], device=config.device)[rows]
-    q = learner.net(torch.as_tensor(batch["obs"], device=config.device), rows, goals)
-    q_taken = q.gather(-1, actions[:, None, None].expand(-1, q.shape[1], 1)).squeeze(-1)
+    view = learner.net.view(torch.as_tensor(batch["obs"], device=config.device))
+    q = learner.net(view, rows, goals)
+    taken = actions[:, None, None].expand(-1, q.shape[1], 1)
+    q_taken = q.gather(-1, taken).squeeze(-1)
+    if config.action_gap:  # advantage learning: a suboptimal action's target lowered by
+        with torch.no_grad():  # its advantage, the greedy action's left as it is
+            q_now = learner.target(view, rows, goals)
+            target = target - config.action_gap * (q_now.amax(-1)
+                                                    - q_now.gather(-1, taken).squeeze(-1))
     return F.smooth_l1_loss(q_taken, target), float(q_taken.detach().mean())
 
 
