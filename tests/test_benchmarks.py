@@ -36,7 +36,7 @@ def test_the_record_readers_run_on_a_reproduce_folder():
 
 
 def test_the_hand_made_mutants_still_apply():
-    assert "all 118 mutants apply" in script("mutate_by_hand.py", "--check")
+    assert "all 120 mutants apply" in script("mutate_by_hand.py", "--check")
 
 
 @pytest.mark.slow
@@ -75,7 +75,8 @@ def test_the_study_scripts_run(tiny_values, tmp_path):
     script("sequences_study.py", "--episodes", "1", "--read-episodes", "1", "--limit", "3",
            "--learned", f"{tiny_values}:1", "--translators", model, "--out", str(tmp_path / "seq"))
     assert "| learned (d1-s0) | lookahead | 1 |" in (tmp_path / "seq" / "SEQUENCES.md").read_text()
-    failed = json.loads(script("values_failures.py", tiny_values, "--episodes", "2"))
+    failed = json.loads(script("values_failures.py", tiny_values, "--episodes", "2",
+                               "--mask-noops"))
     ends = failed["failures, net, rooms 0"]  # the failed episodes of evaluate's 36 rooms
     assert sum(ends.values()) == round(36 * (1 - failed["net, rooms 0"]))
     script("free_wording_study.py", model, "--limit", "20", "--out", str(tmp_path / "free"))
@@ -87,6 +88,33 @@ def test_the_study_scripts_run(tiny_values, tmp_path):
     assert sets["zero_shot"]["missions"] == "18" and sets["in_time"]["missions"] == "20"
     assert all(sum(int(r[k]) for k in ("right", "refused", "wrong")) == int(r["missions"])
                for r in sets.values())
+
+
+def test_the_no_op_mask_agrees_with_the_rooms():
+    """values_failures' no-ops, checked against the rooms themselves: an action it marks
+    changes neither the observation nor ends the episode; any other does one of them."""
+    import copy
+
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from values_failures import noops
+
+    from goalgebra.core.rollout import RoomBatch
+
+    rng, rooms, checked = np.random.default_rng(0), RoomBatch(1, num_distractors=4), 0
+    for episode in range(40):
+        rooms.reset_room(0, 10_000 + episode, "pickup_red and pickup_ball")
+        for _ in range(15):
+            obs = rooms.obs[0].copy()
+            for action, marked in enumerate(noops(obs)):
+                twin = copy.deepcopy(rooms)
+                after, reached, _, _ = twin.step(np.array([0]), np.array([action]))
+                assert marked == (np.array_equal(after[0], obs) and reached[0] == -1)
+                checked += 1
+            if rooms.step(np.array([0]), np.array([int(rng.integers(3))]))[2][0]:
+                break
+    assert checked > 2000
 
 
 def test_the_free_wording_set_is_what_its_script_writes(tmp_path):
