@@ -87,9 +87,9 @@ class ReproduceConfig:
                                      "or exact ones", choices=("learned", "exact"))
     value_steps: int = setting(300_000, "train-values env steps at most", minimum=1)
     difficulty_trials: int = setting(1, "Fig. 4: trials per task learned alone", minimum=0)
-    difficulty_tasks: int = setting(6, "Fig. 4: tasks learned alone, the first of the 18 "
-                                       "conjunctions (colour by colour, each of the three "
-                                       "types once)", minimum=1)
+    difficulty_tasks: int = setting(6, "Fig. 4: tasks learned alone: the first N of the 18 "
+                                       "conjunctions, which go colour by colour through the "
+                                       "three types", minimum=1)
     difficulty_max_steps: int = setting(60, "Fig. 4: steps per task at most", minimum=1)
     baseline_trials: int = setting(1, "Fig. 3f: trials of the non-compositional baseline",
                                    minimum=0)
