@@ -248,6 +248,12 @@ MUTANTS = [
      "ready=lambda k: jobs[k].needs <= made)", "ready=lambda k: True)",
      ["tests/test_reproduce.py::test_the_values_and_the_pretraining_are_jobs_that_their_"
       "readers_wait_for"]),
+    ("reproduce: a folder from before control_feedbacks redrawn with the new default",
+     REPRODUCE,
+     'preset = {"control_feedbacks": preset.get("feedbacks", ReproduceConfig.feedbacks),',
+     'preset = {"control_feedbacks": ReproduceConfig.control_feedbacks,',
+     ["tests/test_plots.py::test_plot_redraws_a_reproduce_folders_figures_and_report_from_its_"
+      "files"]),
     ("executor: a job not ready started anyway", EXECUTOR,
      "i = next((i for i in waiting if ready is None or ready(i)), None)",
      "i = next((i for i in waiting), None)", T_WAITS),

@@ -52,21 +52,22 @@ def test_a_job_not_admitted_at_its_turn_never_starts(executor):
     assert done == {0: None} and asked == [0, 1, 2]
 
 
-@pytest.mark.parametrize("executor,order", [("inline", [0, 1, 2]), ("process", [2, 0, 1])])
+@pytest.mark.parametrize("executor,order", [("inline", [0, 1, 2]), ("process", [0, 2, 1])])
 def test_a_job_waits_for_the_job_that_makes_its_inputs(executor, order):
-    """Job 1 reads what job 0 makes: it starts only once job 0 is yielded (on two workers job 2
-    goes before it, and job 0, the last one running, must still start it); job 3 is never
-    ready and never starts."""
-    made = set()
+    """Job 1 reads what job 0 makes: it starts only once job 0 is yielded (on one worker job 2
+    goes before it, taken as job 0 ends); job 3 is never ready and never starts. With job 0
+    the last one running, the pool must still start job 1 once job 0 is filed."""
+    def run(jobs: list) -> list[int]:
+        made, seen = set(), []
 
-    def ready(i: int) -> bool:
-        return i != 3 and (i != 1 or 0 in made)
-    seen = []
-    for i, _ in run_jobs(time.sleep, [(0.4,), (0.0,), (0.0,), (0.0,)], executor, workers=2,
-                         ready=ready):
-        seen.append(i)
-        made.add(i)
-    assert seen == order
+        def ready(i: int) -> bool:
+            return i != 3 and (i != 1 or 0 in made)
+        for i, _ in run_jobs(time.sleep, jobs, executor, workers=1, ready=ready):
+            seen.append(i)
+            made.add(i)
+        return seen
+    assert run([(0.0,)] * 4) == order
+    assert run([(0.0,)] * 2) == [0, 1]
 
 
 def test_an_unknown_executor_is_refused():

@@ -465,8 +465,11 @@ def write_outputs(out: str) -> str:
     drawn, leaving the run's metadata as it was). Returns the report's path."""
 
     path = os.path.join(out, "metadata.json")
-    config = from_dict(ReproduceConfig, storage.read_json(path).get("preset"),
-                       f"{path}'s preset")
+    preset = storage.read_json(path).get("preset")
+    if isinstance(preset, dict):  # settings added since: as the runs before them behaved
+        preset = {"control_feedbacks": preset.get("feedbacks", ReproduceConfig.feedbacks),
+                  "difficulty_tasks": len(CONJUNCTIONS), **preset}
+    config = from_dict(ReproduceConfig, preset, f"{path}'s preset")
     return write_report(out, grid(config, out), write_figures(out), config)
 
 
