@@ -18,9 +18,8 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from bench_startup import trees_to_compare  # the scripts run with benchmarks/ on the path
 
 TRIAL = """
 import dataclasses, json, sys, time
@@ -51,25 +50,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--compare", metavar="REV", help="an older revision to time beside")
     args = parser.parse_args()
-    trees = {"this tree": ROOT}
-    with tempfile.TemporaryDirectory() as scratch:
-        if args.compare:
-            old = os.path.join(scratch, "old")
-            subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", old,
-                            args.compare], check=True, capture_output=True)
-            trees[args.compare] = old
-        try:
-            times = {(p, t): [] for p in args.presets for t in trees}
-            records = {}
-            for _ in range(args.repeats):
-                for p in args.presets:
-                    for t, tree in trees.items():
-                        wall, records[p, t] = timed(tree, p, args.tasks)
-                        times[p, t].append(wall)
-        finally:
-            if args.compare:
-                subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", old],
-                               capture_output=True)
+    with trees_to_compare(args.compare) as trees:
+        times = {(p, t): [] for p in args.presets for t in trees}
+        records = {}
+        for _ in range(args.repeats):
+            for p in args.presets:
+                for t, tree in trees.items():
+                    wall, records[p, t] = timed(tree, p, args.tasks)
+                    times[p, t].append(wall)
     names = list(trees)
     print(f"| preset ({args.tasks} tasks) | "
           + " | ".join(f"{t}, s (median of {args.repeats})" for t in names)

@@ -12,14 +12,35 @@ change in the machine's load falls on both.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@contextlib.contextmanager
+def trees_to_compare(compare: str | None) -> Iterator[dict[str, str]]:
+    """``{"this tree": ROOT}``, and with ``compare`` that revision checked out in a temporary
+    worktree (removed afterwards) under its own name."""
+    trees = {"this tree": ROOT}
+    with tempfile.TemporaryDirectory() as scratch:
+        if not compare:
+            yield trees
+            return
+        old = os.path.join(scratch, "old")
+        subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", old, compare],
+                       check=True, capture_output=True)
+        try:
+            yield {**trees, compare: old}
+        finally:
+            subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", old],
+                           capture_output=True)
 
 
 def timed(tree: str, args: list[str]) -> float:
@@ -41,23 +62,12 @@ def main() -> None:
     if args.model:
         commands["translate"] = ["translate", "--model", os.path.abspath(args.model),
                                  "pick up the red ball"]
-    trees = {"this tree": ROOT}
-    with tempfile.TemporaryDirectory() as scratch:
-        if args.compare:
-            old = os.path.join(scratch, "old")
-            subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", old,
-                            args.compare], check=True, capture_output=True)
-            trees[args.compare] = old
-        try:
-            times = {(c, t): [] for c in commands for t in trees}
-            for _ in range(args.repeats):
-                for c, argv in commands.items():
-                    for t, tree in trees.items():
-                        times[c, t].append(timed(tree, argv))
-        finally:
-            if args.compare:
-                subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", old],
-                               capture_output=True)
+    with trees_to_compare(args.compare) as trees:
+        times = {(c, t): [] for c in commands for t in trees}
+        for _ in range(args.repeats):
+            for c, argv in commands.items():
+                for t, tree in trees.items():
+                    times[c, t].append(timed(tree, argv))
     names = list(trees)
     print(f"| command | {' | '.join(f'{t}, s (median of {args.repeats})' for t in names)} |"
           + (" ratio |" if len(names) > 1 else ""))
