@@ -9,8 +9,9 @@ network), and how each failed episode ends.
 A failure is a wrong object picked up, or the step limit reached; the last 12 steps of a timed
 out episode name the loop it ended in: one state (an action that changes nothing: forward into
 a wall, pickup with nothing ahead, toggle, drop, done) or two (left, right, left, ...).
-``--mask-noops`` also acts choosing among the actions that change the room only (a no-op is
-never better than the best action: its value is r_step + gamma V(s) < V(s)).
+The package's composed policy chooses among the actions that change the room
+(``env.noop_actions``); the first columns act on every action, as the policy did before it
+(``ComposedPolicy(mask_noops=False)``), and ``--mask-noops`` adds the package's policy.
 """
 
 from __future__ import annotations
@@ -22,12 +23,11 @@ import json
 
 import numpy as np
 import torch
-from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
 
 from goalgebra.core.algebra import CONJUNCTIONS
-from goalgebra.core.env import AGENT_CODE, NO_GOAL
+from goalgebra.core.env import NO_GOAL
 from goalgebra.core.rollout import RoomBatch, episode_seed, evaluate
-from goalgebra.values.compose import ComposedPolicy, compose, greedy_actions
+from goalgebra.values.compose import ComposedPolicy
 from goalgebra.values.dqn_run import load_run
 from goalgebra.values.qnets import LearnedValues
 
@@ -44,36 +44,13 @@ def acting_with(learners: list, which: str) -> LearnedValues:
     return LearnedValues(chosen)
 
 
-def noops(obs: np.ndarray) -> np.ndarray:
-    """Which actions change nothing in a PickUpObj room seen whole (``bool [actions]``): forward
-    unless the cell ahead is empty, pickup unless it holds an object, and drop, toggle and done
-    always (nothing is ever carried, boxes are sealed: ``env.SealedBox``)."""
-    x, y = np.argwhere(obs[:, :, 0] == AGENT_CODE)[0]
-    dx, dy = DIR_TO_VEC[int(obs[x, y, 2])]
-    ahead = int(obs[x + dx, y + dy, 0])
-    carried = ahead in (OBJECT_TO_IDX["box"], OBJECT_TO_IDX["ball"], OBJECT_TO_IDX["key"])
-    return np.array([False, False, ahead != OBJECT_TO_IDX["empty"], not carried,
-                     True, True, True])
-
-
-class NoOpsMasked(ComposedPolicy):
-    """The composed policy choosing among the actions that change the room only."""
-
-    @torch.no_grad()
-    def __call__(self, obs: np.ndarray, goals_present: np.ndarray) -> np.ndarray:
-        q = compose(self.expr, self.values(obs, goals_present, self.names))
-        mask = torch.as_tensor(np.stack([noops(o) for o in obs]))
-        return greedy_actions(q.masked_fill(mask[:, None, :], float("-inf")),
-                              goals_present).cpu().numpy()
-
-
 def failures(values: LearnedValues, episodes: int, seed: int, distractors: int,
-             policy_class: type = ComposedPolicy) -> dict:
+             mask_noops: bool = False) -> dict:
     """How the failed episodes end, one room at a time (the same rooms as ``evaluate``)."""
     ends: collections.Counter = collections.Counter()
     rooms = RoomBatch(1, num_distractors=distractors)
     for task in CONJUNCTIONS:
-        policy = policy_class(values, task)
+        policy = ComposedPolicy(values, task, mask_noops)
         for i in range(episodes):
             rooms.reset_room(0, episode_seed(seed, i), task)
             states, actions, reached, success = [], [], NO_GOAL, False
@@ -107,7 +84,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="room sets")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--mask-noops", action="store_true",
-                        help="also act choosing only among the actions that change the room")
+                        help="also act as the package's policy does: among the actions that "
+                             "change the room only")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     for run in args.runs:
@@ -118,13 +96,14 @@ def main() -> None:
             values = acting_with(saved.learners, which)
             for seed in args.seeds:
                 row[f"{which}, rooms {seed}"] = round(evaluate(
-                    lambda t, v=values: ComposedPolicy(v, t), CONJUNCTIONS, args.episodes,
+                    lambda t, v=values: ComposedPolicy(v, t, mask_noops=False), CONJUNCTIONS,
+                    args.episodes,
                     seed=seed, num_distractors=distractors)["mean_success"], 4)
         net = acting_with(saved.learners, "net")
         row["failures, net, rooms 0"] = failures(net, args.episodes, args.seeds[0], distractors)
         if args.mask_noops:
             for seed in args.seeds:
-                ends = failures(net, args.episodes, seed, distractors, NoOpsMasked)
+                ends = failures(net, args.episodes, seed, distractors, mask_noops=True)
                 row[f"no-ops masked, net, rooms {seed}"] = round(
                     1 - sum(ends.values()) / (args.episodes * len(CONJUNCTIONS)), 4)
                 row[f"failures, no-ops masked, rooms {seed}"] = ends

@@ -90,33 +90,6 @@ def test_the_study_scripts_run(tiny_values, tmp_path):
                for r in sets.values())
 
 
-def test_the_no_op_mask_agrees_with_the_rooms():
-    """values_failures' no-ops, checked against the rooms themselves: an action it marks
-    changes neither the observation nor ends the episode; any other does one of them."""
-    import copy
-
-    import numpy as np
-
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from values_failures import noops
-
-    from goalgebra.core.rollout import RoomBatch
-
-    rng, rooms, checked = np.random.default_rng(0), RoomBatch(1, num_distractors=4), 0
-    for episode in range(40):
-        rooms.reset_room(0, 10_000 + episode, "pickup_red and pickup_ball")
-        for _ in range(15):
-            obs = rooms.obs[0].copy()
-            for action, marked in enumerate(noops(obs)):
-                twin = copy.deepcopy(rooms)
-                after, reached, _, _ = twin.step(np.array([0]), np.array([action]))
-                assert marked == (np.array_equal(after[0], obs) and reached[0] == -1)
-                checked += 1
-            if rooms.step(np.array([0]), np.array([int(rng.integers(3))]))[2][0]:
-                break
-    assert checked > 2000
-
-
 def test_the_free_wording_set_is_what_its_script_writes(tmp_path):
     script("make_free_wording.py", "--out", str(tmp_path / "f.csv"))
     assert (tmp_path / "f.csv").read_text() == (ROOT / "benchmarks" / "data" /

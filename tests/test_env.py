@@ -14,7 +14,7 @@ from goalgebra.core.algebra import (
     as_expr,
     goal_mask,
 )
-from goalgebra.core.env import PAPER_REWARDS, PickUpObjEnv, SealedBox
+from goalgebra.core.env import PAPER_REWARDS, PickUpObjEnv, PickUpSeqEnv, SealedBox, noop_actions
 
 PICKUP, TOGGLE = 3, 5
 
@@ -244,3 +244,29 @@ def test_reachability_check_agrees_with_babyai():
         assert verdict == env.check_objs_reachable(raise_exc=False)
         verdicts.add(verdict)
     assert verdicts == {True, False}
+
+
+@pytest.mark.parametrize("env", [PickUpObjEnv(num_distractors=4),
+                                 PickUpSeqEnv(num_distractors=2, num_stages=2)])
+def test_the_no_op_mask_agrees_with_minigrid(env):
+    """An action noop_actions marks leaves the observation as it was and picks up nothing; any
+    other changes the observation or ends the episode. The oracle is minigrid's own step on a
+    copy of the env; the marks are read for a batch of rooms at once."""
+    import copy
+
+    rng, seen, marks = np.random.default_rng(0), [], []
+    for episode in range(30):
+        obs, _ = env.reset(seed=20_000 + episode)
+        for _ in range(12):
+            seen.append(obs)
+            marks.append([])
+            for action in range(env.action_space.n):
+                twin = copy.deepcopy(env)
+                after, _, terminated, _, info = twin.step(action)
+                marks[-1].append(np.array_equal(after, obs) and not terminated
+                                 and info["goal"] == -1)
+            obs, _, terminated, truncated, _ = env.step(int(rng.integers(3)))
+            if terminated or truncated:
+                break
+    assert len(seen) > 200
+    np.testing.assert_array_equal(noop_actions(np.stack(seen)), np.array(marks))

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from goalgebra.core.algebra import GOALS, NUM_GOALS, VALUE_FUNCTIONS, And, Not, Or, Prim, goal_mask
 from goalgebra.core.env import NUM_ACTIONS, PAPER_REWARDS, PickUpObjEnv, Rewards
-from goalgebra.values.compose import compose, greedy_actions
+from goalgebra.values.compose import ComposedPolicy, compose, greedy_actions
 from goalgebra.values.exact import ExactValues
 from tests.conftest import expressions
 
@@ -172,3 +172,50 @@ def test_greedy_exact_policy_is_optimal_from_the_start(seed):
             break
     assert info["success"]
     assert promised == pytest.approx(2.0 - 0.1 * (steps - 1), abs=1e-5)
+
+
+class DoneIsBest:
+    """Value functions that rate `done` (a no-op) above every other action, then forward."""
+
+    def __init__(self, obs_type):
+        self.obs_type = obs_type
+
+    def __call__(self, obs, present=None, names=None):
+        q = torch.zeros(len(obs), NUM_GOALS, NUM_ACTIONS)
+        q[:, :, 6], q[:, :, 2] = 2.0, 1.0
+        return {name: q for name in VALUE_FUNCTIONS}
+
+
+def test_the_policy_acts_among_the_actions_that_change_the_room():
+    env = PickUpObjEnv(num_distractors=1)
+    obs, info = env.reset(seed=3)
+    x, y = env.front_pos
+    ahead_empty = env.grid.get(x, y) is None
+    present = info["goals_present"][None]
+    masked = ComposedPolicy(DoneIsBest("symbolic"), "pickup_red")
+    assert masked(obs[None], present).item() == (2 if ahead_empty else 0)
+    assert ComposedPolicy(DoneIsBest("symbolic"), "pickup_red", mask_noops=False)(
+        obs[None], present).item() == 6
+    assert ComposedPolicy(DoneIsBest("rgb"), "pickup_red")(obs[None], present).item() == 6
+    # two policies acting as one on a batch mask each row as they would alone
+    act = ComposedPolicy.join([masked, ComposedPolicy(DoneIsBest("symbolic"), "pickup_blue",
+                                                      mask_noops=False)])
+    assert act(np.stack([obs, obs]), np.concatenate([present, present]),
+               np.array([1, 0])).tolist() == [6, masked(obs[None], present).item()]
+
+
+def test_masking_no_ops_leaves_the_exact_policy_as_it_is():
+    env, exact, rng = PickUpObjEnv(num_distractors=4), ExactValues(), np.random.default_rng(1)
+    seen, present = [], []
+    for seed in range(20):
+        obs, info = env.reset(seed=seed)
+        for _ in range(10):
+            seen.append(obs)
+            present.append(info["goals_present"])
+            obs, _, terminated, truncated, info = env.step(int(rng.integers(3)))
+            if terminated or truncated:
+                break
+    obs, present = np.stack(seen), np.stack(present)
+    for task in ("pickup_red and pickup_ball", "not pickup_key", "pickup_box or pickup_green"):
+        assert (ComposedPolicy(exact, task)(obs, present) ==
+                ComposedPolicy(exact, task, mask_noops=False)(obs, present)).all()

@@ -8,7 +8,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
+from minigrid.core.constants import COLOR_TO_IDX, DIR_TO_VEC, OBJECT_TO_IDX
 from minigrid.core.world_object import Ball, Box, Key
 from minigrid.envs.babyai.core.roomgrid_level import RejectSampling, RoomGridLevel
 
@@ -57,6 +57,7 @@ NO_GOAL = -1  # info["goal"] while nothing has been picked up
 OBS_TYPES = ("symbolic", "rgb")
 RGB_TILE = 12  # 7 cells x 12 px = the paper's 84 x 84 image for the default room
 AGENT_CODE = OBJECT_TO_IDX["agent"]
+DIR_VEC = np.array(DIR_TO_VEC, dtype=np.int64)  # direction -> (dx, dy): right, down, left, up
 
 
 class SealedBox(Box):
@@ -75,6 +76,7 @@ class SealedBox(Box):
 
 
 OBJECT_CLASSES = {"box": SealedBox, "ball": Ball, "key": Key}
+OBJECT_CODES = [OBJECT_TO_IDX[kind] for kind in OBJECT_CLASSES]
 
 
 @lru_cache(maxsize=16)
@@ -100,6 +102,25 @@ def _goal_of_cell() -> np.ndarray:
 GOAL_OF_CELL = _goal_of_cell()
 """Goal index of a cell of the symbolic encoding, ``GOAL_OF_CELL[object code, colour code]``;
 NO_GOAL where the cell holds no object (empty, wall, agent)."""
+
+
+def noop_actions(obs: np.ndarray) -> np.ndarray:
+    """Which actions change nothing, ``bool [B, actions]``, in rooms seen whole (symbolic
+    observations ``[B, W, H, 3]`` of PickUpObj or PickUpSeq): forward unless the cell ahead is
+    empty, pickup unless it holds an object, and drop, toggle and done always (nothing is
+    carried after a pickup, boxes are sealed: ``SealedBox``). A no-op's value is
+    r_step + gamma V(s) < V(s), so the optimal policy never takes one."""
+    obs = np.asarray(obs)
+    b, w, h = obs.shape[:3]
+    flat = np.argmax(obs[..., 0].reshape(b, -1) == AGENT_CODE, axis=1)
+    x, y = flat // h, flat % h
+    dx, dy = DIR_VEC[obs[np.arange(b), x, y, 2].astype(np.int64)].T
+    ahead = obs[np.arange(b), x + dx, y + dy, 0]
+    noops = np.ones((b, NUM_ACTIONS), dtype=bool)
+    noops[:, [LEFT, RIGHT]] = False
+    noops[:, FORWARD] = ahead != OBJECT_TO_IDX["empty"]
+    noops[:, PICKUP] = ~np.isin(ahead, OBJECT_CODES)
+    return noops
 
 
 def check_room(num_distractors: int, room_size: int, obs_type: str) -> None:

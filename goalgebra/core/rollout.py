@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from minigrid.core.constants import COLOR_TO_IDX, DIR_TO_VEC, OBJECT_TO_IDX
+from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
 from minigrid.core.grid import Grid
 from minigrid.core.world_object import WorldObj
 
@@ -30,6 +30,7 @@ from goalgebra.core.algebra import (
 )
 from goalgebra.core.env import (
     AGENT_CODE,
+    DIR_VEC,
     DISTRACTORS,
     FORWARD,
     GOAL_OF_CELL,
@@ -54,8 +55,7 @@ JobPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """(observations [B, ...], goals present [B, G], each row's job [B]) -> actions [B]."""
 EMPTY, WALL = OBJECT_TO_IDX["empty"], OBJECT_TO_IDX["wall"]
 AGENT_COLOUR = COLOR_TO_IDX["red"]  # what FullyObsWrapper writes in the agent's cell
-DIR_VEC = np.array(DIR_TO_VEC, dtype=np.int64)  # direction -> (dx, dy): right, down, left, up
-STEP_OF_DIRECTION = [tuple(int(v) for v in vec) for vec in DIR_TO_VEC]
+STEP_OF_DIRECTION = [tuple(vec) for vec in DIR_VEC.tolist()]
 
 
 @dataclass(frozen=True)

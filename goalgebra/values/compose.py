@@ -14,9 +14,13 @@ import numpy as np
 import torch
 
 from goalgebra.core.algebra import And, Expr, Not, Or, Prim, as_expr
+from goalgebra.core.env import noop_actions
 
 
 class ValueFunctions(Protocol):
+    obs_type: str  # the observations read (``env.OBS_TYPES``); optional: symbolic ones let
+    # the policy mask the actions that change nothing
+
     def __call__(self, obs: np.ndarray, present: np.ndarray | None = None,
                  names: Collection[str] | None = None) -> Mapping[str, torch.Tensor]:
         """Q ``[B, goals, actions]`` per name (at least those in ``names``, given); given
@@ -51,28 +55,46 @@ def compose(expr: Expr, q: Mapping[str, torch.Tensor]) -> torch.Tensor:
     raise TypeError(f"not an expression: {expr!r}")
 
 
-def greedy_actions(q: torch.Tensor, goals_present: torch.Tensor | np.ndarray) -> torch.Tensor:
-    """pi(s) = argmax_a max_g Q(s, g, a) over the goals present in the room, ``[B]``.
+def greedy_actions(q: torch.Tensor, goals_present: torch.Tensor | np.ndarray,
+                   noops: np.ndarray | None = None) -> torch.Tensor:
+    """pi(s) = argmax_a max_g Q(s, g, a) over the goals present in the room, ``[B]``, and,
+    given ``noops [B, actions]``, over the actions that change the room.
 
-    Without the mask the max over goals can chase an object that is not there.
+    Without the goal mask the max over goals can chase an object that is not there. Without
+    the action mask a learned Q whose error exceeds a no-op's gap (gamma V(s') - V(s) + ...,
+    ~0.1-0.2 here) repeats that no-op until the episode times out; the exact policy is the
+    same either way (a no-op is never optimal).
     """
     present = torch.as_tensor(goals_present, dtype=torch.bool, device=q.device)
     masked = q.masked_fill(~present[:, :, None], float("-inf"))
+    if noops is not None:
+        masked = masked.masked_fill(torch.as_tensor(noops, device=q.device)[:, None, :],
+                                    float("-inf"))
     return masked.amax(dim=1).argmax(dim=1)
 
 
-class ComposedPolicy:
-    """Acts greedily on the composed value function of a task."""
+def sees_rooms(values: ValueFunctions) -> bool:
+    """Whether ``values`` read symbolic observations, where ``env.noop_actions`` applies."""
+    return getattr(values, "obs_type", None) == "symbolic"
 
-    def __init__(self, values: ValueFunctions, task: str | Expr):
+
+class ComposedPolicy:
+    """Acts greedily on the composed value function of a task, among the actions that change
+    the room (``mask_noops``, where the values read symbolic observations)."""
+
+    def __init__(self, values: ValueFunctions, task: str | Expr, mask_noops: bool = True):
         self.values = values
         self.expr = as_expr(task)
         self.names = value_names(self.expr)
+        self.mask_noops = mask_noops and sees_rooms(values)
+
+    def noops(self, obs: np.ndarray) -> np.ndarray | None:
+        return noop_actions(obs) if self.mask_noops else None
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray, goals_present: np.ndarray) -> np.ndarray:
         q = compose(self.expr, self.values(obs, goals_present, self.names))
-        return greedy_actions(q, goals_present).cpu().numpy()
+        return greedy_actions(q, goals_present, self.noops(obs)).cpu().numpy()
 
     @staticmethod
     def join(policies: Sequence[ComposedPolicy]) -> Callable:
@@ -97,8 +119,10 @@ class ComposedPolicy:
                                    {name: passes[id(policies[j].values)][name][start:end]
                                     for name in policies[j].names})
                            for j, start, end in bounds])
+            masked = np.array([policies[j].mask_noops for j in job.tolist()])
+            noops = noop_actions(obs) & masked[:, None] if masked.any() else None
             actions = np.empty(len(job), dtype=np.int64)
-            actions[order] = greedy_actions(q, present).cpu().numpy()
+            actions[order] = greedy_actions(q, present, noops).cpu().numpy()
             return actions
         return act
 

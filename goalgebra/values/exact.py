@@ -122,6 +122,8 @@ class ExactValues:
     depends only on r_task(g).
     """
 
+    obs_type = "symbolic"
+
     def __init__(self, rewards: Rewards = PAPER_REWARDS, cache_size: int = 4096):
         self.rewards = rewards
         self.cache_size = cache_size

@@ -216,6 +216,8 @@ class LearnedValues:
 
     def __init__(self, learners: list, device: str = "cpu"):
         self.learners, self.device = learners, device
+        self.obs_type = "rgb" if any(isinstance(x.net, PerGoalQNetwork) for x in learners) \
+            else "symbolic"
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray, present: np.ndarray | None = None,

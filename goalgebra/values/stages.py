@@ -19,10 +19,10 @@ import torch
 from minigrid.core.constants import OBJECT_TO_IDX
 
 from goalgebra.core.algebra import NUM_GOALS, goal_mask
-from goalgebra.core.env import AGENT_CODE, GOAL_OF_CELL, NO_GOAL, PickUpSeqEnv
+from goalgebra.core.env import AGENT_CODE, GOAL_OF_CELL, NO_GOAL, PickUpSeqEnv, noop_actions
 from goalgebra.core.rollout import ROOMS, episode_seed
 from goalgebra.core.sequences import Stages, as_stages, canonical_sequence, describe_sequence
-from goalgebra.values.compose import ValueFunctions, compose, greedy_actions
+from goalgebra.values.compose import ValueFunctions, compose, greedy_actions, sees_rooms
 from goalgebra.values.exact import _moves
 
 EMPTY = OBJECT_TO_IDX["empty"]
@@ -61,11 +61,13 @@ class SequencePolicy:
     toward the goal whose value plus the remaining stages' value after it is highest.
     Observations must be symbolic for the lookahead (the room after a pickup is built)."""
 
-    def __init__(self, values: ValueFunctions, sequence, lookahead: bool = True):
+    def __init__(self, values: ValueFunctions, sequence, lookahead: bool = True,
+                 mask_noops: bool = True):
         self.values = values
         self.stages: Stages = as_stages(sequence)
         self.accepts = [_accepts(s) for s in self.stages]
         self.lookahead = lookahead
+        self.mask_noops = mask_noops and sees_rooms(values)  # as ComposedPolicy does
 
     def _plan(self, obs: np.ndarray, stage: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For rooms at ``stage``: (best score [N], its goal [N], the stage's Q [N, G, A])."""
@@ -87,16 +89,18 @@ class SequencePolicy:
         actions = np.zeros(len(obs), dtype=np.int64)
         for k in np.unique(stage).tolist():
             rooms = np.flatnonzero(stage == k)
+            noops = noop_actions(obs[rooms]) if self.mask_noops else None
             if not self.lookahead:
                 q = compose(self.stages[k], self.values(obs[rooms], goals_present[rooms]))
-                actions[rooms] = greedy_actions(q, goals_present[rooms]).cpu().numpy()
+                actions[rooms] = greedy_actions(q, goals_present[rooms], noops).cpu().numpy()
                 continue
             if obs.ndim != 4 or obs.shape[-1] != 3:
                 raise ValueError("the lookahead needs symbolic observations [B, W, H, 3]")
             best, goal, q = self._plan(obs[rooms], k)
-            aimed = q[np.arange(len(rooms)), goal].argmax(axis=1)
+            aimed_q = q[np.arange(len(rooms)), goal]
+            aimed = (aimed_q if noops is None else np.where(noops, -np.inf, aimed_q)).argmax(1)
             # no accepted object left (the stage cannot be met): act greedily anyway
-            fallback = greedy_actions(torch.from_numpy(q), goals_present[rooms]).numpy()
+            fallback = greedy_actions(torch.from_numpy(q), goals_present[rooms], noops).numpy()
             actions[rooms] = np.where(np.isfinite(best), aimed, fallback)
         return actions
 
