@@ -36,22 +36,23 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=300_000)
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--rbar-min", type=float, default=-0.1)
-    parser.add_argument("--action-gap", type=float, default=None,
-                        help="advantage learning's alpha (default: DQNConfig's)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=JSON",
+                        help="DQNConfig fields other than the default's, e.g. action_gap=0.5 "
+                             "mask_noops=true (the run folder is named for them)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--out", default="runs/bench")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    fields = {k: json.loads(v) for k, v in (field.split("=", 1) for field in args.set)}
     rows = []
     for seed in args.seeds:
         tag = ("" if args.rbar_min == -0.1 else f"-rbar{args.rbar_min:g}") + \
-            ("" if args.action_gap is None else f"-al{args.action_gap:g}")
-        gap = {} if args.action_gap is None else {"action_gap": args.action_gap}
+            "".join(f"-{field}" for field in args.set)
         run = os.path.join(args.out, f"d{args.distractors}{tag}-s{seed}")
         start = time.perf_counter()
         if not storage.has_version(run):
             train(make_config(num_distractors=args.distractors, seed=seed,
-                              max_steps=args.max_steps, rbar_min=args.rbar_min, **gap), run,
+                              max_steps=args.max_steps, rbar_min=args.rbar_min, **fields), run,
                   progress=False)
         wall = time.perf_counter() - start
         saved = load_run(run)
@@ -59,7 +60,7 @@ def main() -> None:
         learned = LearnedValues(learners)
         exact = ExactValues()
         result = {"seed": seed, "distractors": args.distractors, "rbar_min": args.rbar_min,
-                  "action_gap": saved.config.action_gap,
+                  "set": fields,
                   "wall_s": state["wall_s"],
                   "env_steps": learners[0].env_steps, "updates": learners[0].updates,
                   "solved": learners[0].finished}

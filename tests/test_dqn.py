@@ -101,6 +101,50 @@ def test_advantage_learning_lowers_each_target_by_alpha_times_the_actions_advant
     torch.testing.assert_close(loss, torch.nn.functional.smooth_l1_loss(taken, lowered))
 
 
+@pytest.mark.parametrize("double", [False, True])
+def test_masking_no_ops_bootstraps_from_the_best_action_that_changes_the_room(double):
+    """mask_noops: the step's target reads the best action that changes the next room, which
+    minigrid's own room says (forward where the cell ahead is empty, turns always): double DQN
+    picks the online net's best such action (pickup, its argmax, changes nothing with no
+    object ahead: right, 1.0, whose target value is 1.0), plain DQN the target's (forward, 3.0,
+    if it moves)."""
+    env = PickUpObjEnv()
+    env.reset(seed=0)  # transition 0's next room
+    ahead = env.grid.get(*env.front_pos)
+    assert ahead is None or ahead.type == "wall"  # nothing to pick up: pickup is a no-op
+    config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=double, mask_noops=True)
+    target = td_targets(hand_learner(), hand_batch(), config)[2]
+    want = 1.0 if double else (3.0 if ahead is None else 1.0)
+    torch.testing.assert_close(target[:2], torch.full((2, 11), -0.1 + 0.9 * want))
+    plain = td_targets(hand_learner(), hand_batch(), DQNConfig(gamma=0.9, rbar_min=-0.5,
+                                                               double_dqn=double))[2]
+    torch.testing.assert_close(target[2:], plain[2:])  # terminal rows: r alone, as before
+
+
+@pytest.mark.parametrize("mask", [False, True])
+def test_masking_no_ops_explores_among_the_actions_that_change_the_room(tmp_path, monkeypatch,
+                                                                        mask):
+    """Every action taken, random or greedy, changes the room under mask_noops; without it
+    random actions repeat no-ops (the oracle of which is tested against minigrid, test_env)."""
+    from goalgebra.core.env import noop_actions
+    from goalgebra.values import dqn
+    from goalgebra.values.dqn_run import train
+
+    taken = []
+    step = dqn.Experience.step
+
+    def recording(self, actions, replay):
+        taken.append(noop_actions(self.rooms.obs)[np.arange(len(actions)), actions])
+        return step(self, actions, replay)
+
+    monkeypatch.setattr(dqn.Experience, "step", recording)
+    config = make_config(max_steps=800, learning_starts=400, eval_every=10_000,
+                         checkpoint_every=10_000, num_envs=8, mask_noops=mask)
+    train(config, str(tmp_path / "run"), progress=False, log=lambda _: None)
+    noops = np.concatenate(taken)
+    assert len(noops) == 800 and (noops.any() != mask)
+
+
 def test_td_targets_relabel_with_the_goal_buffer_when_given_one():
     config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=False)
     only_blue_key = np.zeros(NUM_GOALS, dtype=bool)

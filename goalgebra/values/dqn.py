@@ -36,6 +36,7 @@ from goalgebra.core.env import (
     ROOM_SIZE,
     PickUpObjEnv,
     Rewards,
+    noop_actions,
 )
 from goalgebra.core.rollout import RoomBatch
 from goalgebra.options import from_preset, setting, validate
@@ -80,6 +81,9 @@ class DQNConfig:
                                      "each target lowered by alpha x the action's advantage "
                                      "under the target network, which widens the gaps a "
                                      "greedy policy reads; 0: plain Q-learning", minimum=0)
+    mask_noops: bool = setting(False, "explore, act and bootstrap among the actions that "
+                                      "change the room only (env.noop_actions), as the "
+                                      "composed policy acts; symbolic rooms")
     eps_start: float = setting(1.0, "initial exploration rate", minimum=0)
     eps_end: float = setting(0.05, "final exploration rate", minimum=0)
     eps_steps: int = setting(60_000, "env steps over which epsilon anneals", minimum=1)
@@ -102,6 +106,8 @@ class DQNConfig:
         validate(self)
         if self.tau > 1 or self.gamma > 1 or not 0 <= self.eps_end <= self.eps_start <= 1:
             raise ValueError("tau and gamma must be at most 1, and 0 <= eps_end <= eps_start <= 1")
+        if self.mask_noops and self.obs_type != "symbolic":
+            raise ValueError("mask_noops reads the room: it needs obs_type symbolic")
         if self.learning_starts >= self.max_steps:
             raise ValueError(f"learning_starts ({self.learning_starts}) must be below "
                              f"max_steps ({self.max_steps})")
@@ -224,11 +230,22 @@ def td_targets(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig
         next_view = learner.net.view(torch.as_tensor(batch["next_obs"], device=dev))
         q_next = learner.target(next_view, rows, goals)  # [R, heads, A]
         if config.double_dqn:
-            best = learner.net(next_view, rows, goals).argmax(-1, keepdim=True)
+            best = _without_noops(learner.net(next_view, rows, goals), batch["next_obs"], rows,
+                                  config).argmax(-1, keepdim=True)
             v_next = q_next.gather(-1, best).squeeze(-1)
         else:
-            v_next = q_next.amax(-1)
+            v_next = _without_noops(q_next, batch["next_obs"], rows, config).amax(-1)
         return rows, goals, torch.where(terminal, reward, reward + config.gamma * v_next)
+
+
+def _without_noops(q: torch.Tensor, obs: np.ndarray, rows: torch.Tensor, config: DQNConfig
+                   ) -> torch.Tensor:
+    """``q [R, heads, A]`` with -inf at the actions that change nothing in each row's room
+    (``mask_noops``; else as it is), for the max over actions."""
+    if not config.mask_noops:
+        return q
+    noops = torch.as_tensor(noop_actions(obs), device=q.device)[rows][:, None, :]
+    return q.masked_fill(noops, -torch.inf)
 
 
 def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
@@ -245,8 +262,8 @@ def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
     if config.action_gap:  # advantage learning: a suboptimal action's target lowered by
         with torch.no_grad():  # its advantage, the greedy action's left as it is
             q_now = learner.target(view, rows, goals)
-            target = target - config.action_gap * (q_now.amax(-1)
-                                                    - q_now.gather(-1, taken).squeeze(-1))
+            best = _without_noops(q_now, batch["obs"], rows, config).amax(-1)
+            target = target - config.action_gap * (best - q_now.gather(-1, taken).squeeze(-1))
     return F.smooth_l1_loss(q_taken, target), float(q_taken.detach().mean())
 
 
@@ -355,13 +372,20 @@ def _train_learner(run, learner: Learner, progress: bool, log) -> None:
         try:
             while learner.env_steps < run.share and not learner.finished:
                 eps = epsilon(config, learner.env_steps)
-                actions = rng.integers(NUM_ACTIONS, size=n)
+                noops = noop_actions(exp.rooms.obs) if config.mask_noops else None
+                if noops is None:
+                    actions = rng.integers(NUM_ACTIONS, size=n)
+                else:  # uniform over the actions that change the room
+                    actions = np.where(noops, -1.0, rng.random((n, NUM_ACTIONS))).argmax(1)
                 if learner.env_steps >= config.learning_starts:
                     with torch.no_grad():
                         q = learner.net(torch.as_tensor(exp.rooms.obs, device=config.device),
                                         torch.arange(n, device=config.device),
                                         torch.as_tensor(exp.aim, device=config.device))
-                    greedy = q[:, head].argmax(-1).cpu().numpy()
+                    q = q[:, head]
+                    if noops is not None:
+                        q = q.masked_fill(torch.as_tensor(noops, device=q.device), -torch.inf)
+                    greedy = q.argmax(-1).cpu().numpy()
                     actions = np.where(rng.random(n) < eps, actions, greedy)
                 learner.episodes += exp.step(actions, run.replay)
                 learner.env_steps += n
