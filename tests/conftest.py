@@ -7,8 +7,8 @@ import pytest
 from hypothesis import settings
 from hypothesis import strategies as st
 
-from goalgebra.core.algebra import PRIMITIVES, And, Not, Or, Prim
-from goalgebra.core.env import PickUpObjEnv
+from goalgebra.core.algebra import NUM_GOALS, PRIMITIVES, VALUE_FUNCTIONS, And, Not, Or, Prim
+from goalgebra.core.env import NUM_ACTIONS, PickUpObjEnv
 
 settings.register_profile("ci", derandomize=True, deadline=None, max_examples=100)
 settings.load_profile("ci")
@@ -148,3 +148,17 @@ def refused_here(capsys, args: list[str], message: str) -> None:
     assert main(args) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], lines
+
+
+class DoneIsBest:
+    """Value functions that rate `done` (a no-op) above every other action, then forward."""
+
+    def __init__(self, obs_type):
+        self.obs_type = obs_type
+
+    def __call__(self, obs, present=None, names=None):
+        import torch  # (conftest stays light: most tests never load torch)
+
+        q = torch.zeros(len(obs), NUM_GOALS, NUM_ACTIONS)
+        q[:, :, 6], q[:, :, 2] = 2.0, 1.0
+        return {name: q for name in VALUE_FUNCTIONS}

@@ -13,7 +13,7 @@ from goalgebra.core.algebra import GOALS, NUM_GOALS, VALUE_FUNCTIONS, And, Not, 
 from goalgebra.core.env import NUM_ACTIONS, PAPER_REWARDS, PickUpObjEnv, Rewards
 from goalgebra.values.compose import ComposedPolicy, compose, greedy_actions
 from goalgebra.values.exact import ExactValues
-from tests.conftest import expressions
+from tests.conftest import DoneIsBest, expressions
 
 
 def value_iteration(env: PickUpObjEnv, task_rewards: np.ndarray, rewards: Rewards):
@@ -172,18 +172,6 @@ def test_greedy_exact_policy_is_optimal_from_the_start(seed):
             break
     assert info["success"]
     assert promised == pytest.approx(2.0 - 0.1 * (steps - 1), abs=1e-5)
-
-
-class DoneIsBest:
-    """Value functions that rate `done` (a no-op) above every other action, then forward."""
-
-    def __init__(self, obs_type):
-        self.obs_type = obs_type
-
-    def __call__(self, obs, present=None, names=None):
-        q = torch.zeros(len(obs), NUM_GOALS, NUM_ACTIONS)
-        q[:, :, 6], q[:, :, 2] = 2.0, 1.0
-        return {name: q for name in VALUE_FUNCTIONS}
 
 
 def test_the_policy_acts_among_the_actions_that_change_the_room():

@@ -39,7 +39,7 @@ from goalgebra.core.sequences import (
 )
 from goalgebra.values.exact import ExactValues
 from goalgebra.values.stages import SequencePolicy, fewest_steps, run_sequences
-from tests.conftest import cli, expressions, one_line_error
+from tests.conftest import DoneIsBest, cli, expressions, one_line_error
 
 LEFT, RIGHT, FORWARD, PICKUP = 0, 1, 2, 3
 
@@ -414,3 +414,14 @@ def test_learned_values_in_rooms_more_crowded_than_their_own_get_a_note(small_ru
     result = cli("evaluate", "--policy", "learned", "--run", run, "--room-size", "5",
                  "--tasks", "pickup_red", "--episodes", "2", "--json")
     assert result.returncode == 0 and "note" not in result.stderr
+
+
+@pytest.mark.parametrize("lookahead", [True, False])
+def test_the_sequence_policy_acts_among_the_actions_that_change_the_room(lookahead):
+    env = PickUpSeqEnv(task=("pickup_red", "pickup_ball"), num_distractors=1)
+    obs, info = env.reset(seed=4)
+    move = 2 if env.grid.get(*env.front_pos) is None else 0  # forward if it moves, else left
+    args = obs[None], info["goals_present"][None], np.array([0])
+    for obs_type, action in (("symbolic", move), ("rgb", 6)):  # done (a no-op) rated best
+        policy = SequencePolicy(DoneIsBest(obs_type), ("pickup_red", "pickup_ball"), lookahead)
+        assert policy(*args).tolist() == [action]
