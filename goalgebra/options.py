@@ -95,7 +95,8 @@ def validate(config: Any) -> None:
 # Settings added after configurations were saved, with the value that does what the code did
 # before them: a saved configuration without one ran with that value.
 ADDED_SETTINGS: dict[str, Any] = {"precision": "fp32", "paraphrase_tasks": 0,
-                                  "adam_eps": 1e-8, "context_gain": 0.0}
+                                  "adam_eps": 1e-8, "context_gain": 0.0,
+                                  "mask_noops": False}
 
 
 def comparable(data: Any) -> Any:

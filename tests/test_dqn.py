@@ -63,7 +63,7 @@ def test_td_targets_are_the_hand_computed_ones(double):
     (transition, goal) gets r + gamma * Q'(s', a*) when not terminal, else r alone, where a*
     is the target's argmax (3.0 at action 2) or, with double DQN, the online net's (action
     3, where the target has 0.5)."""
-    config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=double)
+    config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=double, mask_noops=False)
     rows, goals, target = td_targets(hand_learner(), hand_batch(), config)
     assert rows.tolist() == [0, 0, 1, 1, 2, 2] and goals.tolist() == [1, 5, 1, 5, 1, 5]
     want = []
@@ -93,7 +93,7 @@ def test_advantage_learning_lowers_each_target_by_alpha_times_the_actions_advant
     """With action_gap alpha the loss's targets are the TD targets less alpha x (max_a Q'(s, a)
     - Q'(s, a taken)) under the target network: actions 2, 2, 3, 3, 3, 3 taken, where Q' is
     3.0 (its max) and 0.5, so rows 0-1 keep their targets and rows 2-5 lose 0.4 x 2.5."""
-    config = DQNConfig(gamma=0.9, rbar_min=-0.5, action_gap=0.4)
+    config = DQNConfig(gamma=0.9, rbar_min=-0.5, action_gap=0.4, mask_noops=False)
     plain = td_targets(hand_learner(), hand_batch(), config)[2]
     lowered = plain - torch.tensor([0.0, 0.0, 1.0, 1.0, 1.0, 1.0])[:, None]
     loss, _ = td_loss(hand_learner(), hand_batch(), config)
@@ -116,8 +116,8 @@ def test_masking_no_ops_bootstraps_from_the_best_action_that_changes_the_room(do
     target = td_targets(hand_learner(), hand_batch(), config)[2]
     want = 1.0 if double else (3.0 if ahead is None else 1.0)
     torch.testing.assert_close(target[:2], torch.full((2, 11), -0.1 + 0.9 * want))
-    plain = td_targets(hand_learner(), hand_batch(), DQNConfig(gamma=0.9, rbar_min=-0.5,
-                                                               double_dqn=double))[2]
+    plain = td_targets(hand_learner(), hand_batch(), DQNConfig(
+        gamma=0.9, rbar_min=-0.5, double_dqn=double, mask_noops=False))[2]
     torch.testing.assert_close(target[2:], plain[2:])  # terminal rows: r alone, as before
 
 
@@ -146,7 +146,7 @@ def test_masking_no_ops_explores_among_the_actions_that_change_the_room(tmp_path
 
 
 def test_td_targets_relabel_with_the_goal_buffer_when_given_one():
-    config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=False)
+    config = DQNConfig(gamma=0.9, rbar_min=-0.5, double_dqn=False, mask_noops=False)
     only_blue_key = np.zeros(NUM_GOALS, dtype=bool)
     only_blue_key[5] = True  # the buffer's goals replace those in the rooms (1 and 5)
     rows, goals, target = td_targets(hand_learner(), hand_batch(), config, only_blue_key)

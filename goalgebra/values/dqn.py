@@ -6,7 +6,10 @@ room seen from the agent and the goal's colour and type in, Q(s, g, .) of every 
 out. Every sampled transition is relabelled for every goal in its room and for all 11 tasks:
 the goal-oriented reward depends only on which goal was reached, so this is exact off-policy
 learning. Double DQN, Polyak-averaged target. Each head learns from its own rewards; the
-identity Q_task = Q_MAX / Q_MIN is not used.
+identity Q_task = Q_MAX / Q_MIN is not used. Exploration, the greedy action and the bootstrap's
+max range over the actions that change the room (``mask_noops``; the composed policy acts so
+too): a no-op is never optimal, and where the net's error exceeded a no-op's small gap the
+greedy policy repeated it until the episode timed out (every failure at 60k env steps).
 
 The ``paper`` preset (Appendix B) is the same loop with the paper's choices: a Nature-CNN DQN
 per goal on 84 x 84 RGB, each value function learned on its own with its own replay, episodes
@@ -81,9 +84,9 @@ class DQNConfig:
                                      "each target lowered by alpha x the action's advantage "
                                      "under the target network, which widens the gaps a "
                                      "greedy policy reads; 0: plain Q-learning", minimum=0)
-    mask_noops: bool = setting(False, "explore, act and bootstrap among the actions that "
-                                      "change the room only (env.noop_actions), as the "
-                                      "composed policy acts; symbolic rooms")
+    mask_noops: bool = setting(True, "explore, act and bootstrap among the actions that "
+                                     "change the room only (env.noop_actions), as the composed "
+                                     "policy acts; symbolic rooms (the paper: every action)")
     eps_start: float = setting(1.0, "initial exploration rate", minimum=0)
     eps_end: float = setting(0.05, "final exploration rate", minimum=0)
     eps_steps: int = setting(60_000, "env steps over which epsilon anneals", minimum=1)
@@ -107,7 +110,8 @@ class DQNConfig:
         if self.tau > 1 or self.gamma > 1 or not 0 <= self.eps_end <= self.eps_start <= 1:
             raise ValueError("tau and gamma must be at most 1, and 0 <= eps_end <= eps_start <= 1")
         if self.mask_noops and self.obs_type != "symbolic":
-            raise ValueError("mask_noops reads the room: it needs obs_type symbolic")
+            raise ValueError("mask_noops reads the room from symbolic observations: pass "
+                             "--no-mask-noops with obs_type rgb")
         if self.learning_starts >= self.max_steps:
             raise ValueError(f"learning_starts ({self.learning_starts}) must be below "
                              f"max_steps ({self.max_steps})")
@@ -128,7 +132,8 @@ class DQNConfig:
 PRESETS: dict[str, DQNConfig] = {
     "default": DQNConfig(),
     "paper": DQNConfig(preset="paper", obs_type="rgb", network="per-goal-nature-cnn",
-                       separate_learners=True, goal_buffer=True, num_envs=1, gamma=0.99,
+                       separate_learners=True, goal_buffer=True, mask_noops=False,
+                       num_envs=1, gamma=0.99,
                        lr=1e-3, tau=0.0, eps_end=0.1, eps_steps=1_000_000,
                        max_steps=11_000_000, double_dqn=False, eval_every=10_000,
                        checkpoint_every=10_000),
