@@ -61,7 +61,7 @@ def greedy_actions(q: torch.Tensor, goals_present: torch.Tensor | np.ndarray,
     given ``noops [B, actions]``, over the actions that change the room.
 
     Without the goal mask the max over goals can chase an object that is not there. Without
-    the action mask a learned Q whose error exceeds a no-op's gap (gamma V(s') - V(s) + ...,
+    the action mask a learned Q whose error exceeds a no-op's gap ((1 - gamma) V(s) - r_step,
     ~0.1-0.2 here) repeats that no-op until the episode times out; the exact policy is the
     same either way (a no-op is never optimal).
     """
@@ -100,6 +100,7 @@ class ComposedPolicy:
     def join(policies: Sequence[ComposedPolicy]) -> Callable:
         """Act for several composed policies at once, row by row (``RoomBatch.run_jobs``): one
         pass of each set of value functions for the whole batch."""
+        masks_noops = np.array([p.mask_noops for p in policies])
         names: dict[int, frozenset[str]] = {}  # id(values) -> what the policies read of them
         for p in policies:
             names[id(p.values)] = names.get(id(p.values), frozenset()) | p.names
@@ -119,7 +120,7 @@ class ComposedPolicy:
                                    {name: passes[id(policies[j].values)][name][start:end]
                                     for name in policies[j].names})
                            for j, start, end in bounds])
-            masked = np.array([policies[j].mask_noops for j in job.tolist()])
+            masked = masks_noops[job]
             noops = noop_actions(obs) & masked[:, None] if masked.any() else None
             actions = np.empty(len(job), dtype=np.int64)
             actions[order] = greedy_actions(q, present, noops).cpu().numpy()
