@@ -191,6 +191,9 @@ def test_bad_settings_are_refused_in_one_line():
                          ({"value_functions": ["pickup_pink"]}, "'value_functions'")]:
         with pytest.raises(ValueError, match=message):
             make_config(**bad)
+    with pytest.raises(ValueError, match="--no-mask-noops"):  # the mask reads symbolic rooms
+        make_config("paper", mask_noops=True)
+    assert not make_config("paper").mask_noops and make_config().mask_noops
 
 
 def test_each_stop_rule_check_sees_rooms_of_its_own():
