@@ -43,7 +43,12 @@ def main() -> None:
     parser.add_argument("--out", default="runs/bench")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    fields = {k: json.loads(v) for k, v in (field.split("=", 1) for field in args.set)}
+    try:
+        fields = {k: json.loads(v) for k, v in (field.split("=", 1) for field in args.set)}
+        make_config(**fields)  # an unknown field or a bad value: refused before any training
+    except (ValueError, TypeError) as error:  # no "=", not JSON, not a DQNConfig setting
+        parser.error(f"--set takes DQNConfig FIELD=JSON pairs ({' '.join(args.set)!r}): "
+                     f"{str(error).splitlines()[0]}")
     rows = []
     for seed in args.seeds:
         tag = ("" if args.rbar_min == -0.1 else f"-rbar{args.rbar_min:g}") + \
