@@ -307,6 +307,20 @@ MUTANTS = [
      "actions = rng.integers(NUM_ACTIONS, size=n)",
      ["tests/test_dqn.py::test_masking_no_ops_explores_among_the_actions_that_change_the_"
       "room"]),
+    ("replay: the views of obs and next_obs swapped", DQN,
+     "wall.view(2, len(idx), *wall.shape[1:]).transpose(0, 1)",
+     "wall.view(2, len(idx), *wall.shape[1:]).transpose(0, 1).flip(1)",
+     ["tests/test_dqn.py::test_the_replay_keeps_each_rooms_views_and_no_ops_and_derives_them_"
+      "again_on_load"]),
+    ("replay: the kept no-ops of obs, not next_obs", DQN,
+     "self.next_noops[idx] = noop_actions(self.next_obs[idx])",
+     "self.next_noops[idx] = noop_actions(self.obs[idx])",
+     ["tests/test_dqn.py::test_the_replay_keeps_each_rooms_views_and_no_ops_and_derives_them_"
+      "again_on_load"]),
+    ("replay: a loaded replay's views left undrawn", DQN,
+     "        for start in range(0, n, 4096):", "        for start in range(0, 0, 4096):",
+     ["tests/test_dqn.py::test_the_replay_keeps_each_rooms_views_and_no_ops_and_derives_them_"
+      "again_on_load"]),
     ("corpus: docstrings in depth-first order", PRETRAIN,
      "node = queue.popleft()", "node = queue.pop()", T_DOCSTRINGS),
     ("phrase: the words trained on never kept", READING,

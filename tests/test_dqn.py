@@ -174,6 +174,67 @@ def test_replay_keeps_the_last_capacity_transitions():
     assert replay.size == 4 and sorted(replay.action.tolist()) == [2, 3, 4, 5]
 
 
+def rooms_replay(capacity: int, steps: int) -> Replay:
+    """A replay with views of 8 rooms stepped by random actions ``steps`` times."""
+    from goalgebra.core.rollout import RoomBatch
+
+    rooms, rng = RoomBatch(8, num_distractors=2), np.random.default_rng(3)
+    for i in range(8):
+        rooms.reset_room(i, seed=40 + i)
+    replay = Replay(capacity, rooms.obs.shape[1:], views=True)
+    for _ in range(steps):
+        obs, present = rooms.obs.copy(), rooms.present.copy()
+        actions = rng.integers(NUM_ACTIONS, size=8)
+        next_obs, reached, ended, _ = rooms.step(np.arange(8), actions)
+        replay.add(obs=obs, action=actions, next_obs=next_obs, reached=reached, present=present)
+        for i in np.flatnonzero(ended):
+            rooms.reset_room(i, seed=int(rng.integers(1000)))
+    return replay
+
+
+def test_the_replay_keeps_each_rooms_views_and_no_ops_and_derives_them_again_on_load():
+    """The views kept beside each transition are qnets.egocentric's of its obs and next_obs,
+    and its no-op actions env.noop_actions' of next_obs (both tested against the room and
+    minigrid), slot by slot after the buffer wrapped, and again in a replay loaded from the
+    checkpoint's fields alone."""
+    from goalgebra.core.env import noop_actions
+    from goalgebra.values.dqn import REPLAY_FIELDS
+    from goalgebra.values.qnets import egocentric
+
+    replay = rooms_replay(capacity=20, steps=7)  # 56 transitions through 20 slots
+    loaded = Replay(20, replay.obs.shape[1:], views=True)
+    loaded.load({**{k: getattr(replay, k) for k in REPLAY_FIELDS}, "pos": np.array([16])})
+    for r in (replay, loaded):
+        assert r.size == 20 and r.next_noops.any() and not r.next_noops.all()
+        for j, rooms in enumerate((r.obs, r.next_obs)):
+            wall, kind = egocentric(torch.as_tensor(rooms))
+            assert np.array_equal(r.wall[:, j], wall.numpy())
+            assert np.array_equal(r.kind[:, j], kind.numpy())
+        assert np.array_equal(r.next_noops, noop_actions(r.next_obs))
+
+
+@pytest.mark.parametrize("mask", [False, True])
+def test_td_targets_from_the_kept_views_are_those_from_the_rooms(mask):
+    """A batch sampled with its views and no-ops gives the TD targets and loss of the same
+    batch with only its rooms (the path the hand-computed tests check), to the last bit."""
+    from goalgebra.values.dqn import adam
+    from goalgebra.values.qnets import SharedQNetwork
+
+    replay = rooms_replay(capacity=64, steps=8)
+    torch.manual_seed(0)
+    net, target = (SharedQNetwork(11 ** 2, len(VALUE_FUNCTIONS), 32) for _ in range(2))
+    learner = Learner(list(VALUE_FUNCTIONS), net, target, adam(net.parameters(), 1e-3))
+    config = DQNConfig(num_distractors=2, mask_noops=mask)
+    batch = replay.sample(32, np.random.default_rng(0))
+    rooms_only = {k: v for k, v in batch.items() if k in ("obs", "action", "next_obs",
+                                                          "reached", "present")}
+    assert set(batch) - set(rooms_only) == {"obs_view", "next_obs_view", "next_noops"}
+    kept, computed = td_targets(learner, batch, config), td_targets(learner, rooms_only, config)
+    for a, b in zip(kept, computed, strict=True):
+        assert torch.equal(a, b)
+    assert torch.equal(td_loss(learner, batch, config)[0], td_loss(learner, rooms_only, config)[0])
+
+
 @pytest.mark.slow
 def test_short_training_run_learns_the_small_room(small_run):
     run, config, learners = small_run

@@ -39,6 +39,7 @@ from goalgebra.values.dqn import (
     Replay,
     adam,
     learn,
+    new_replay,
 )
 from goalgebra.values.exact import ExactValues
 from goalgebra.values.qnets import LearnedValues, build_network
@@ -223,11 +224,8 @@ def _load_weights(run: Run, version, with_training_state: bool) -> None:
         storage.load_optimizer(x.optimizer, optim, f"{j}")
     if "replay.safetensors" in version[1]["files"]:
         arrays = load_numpy(storage.verified(version, "replay.safetensors"))
-        run.replay = Replay(run.config.buffer_size, run.config.obs_shape())
-        n = len(arrays["action"])
-        for k in REPLAY_FIELDS:
-            getattr(run.replay, k)[:n] = arrays[k]
-        run.replay.size, run.replay.pos = n, int(arrays["pos"][0])
+        run.replay = new_replay(run.config)
+        run.replay.load(arrays)
 
 
 # --- the stop rule ----------------------------------------------------------------------------
