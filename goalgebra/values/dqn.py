@@ -192,7 +192,7 @@ class Replay:
     With ``views`` (the shared network on symbolic rooms) it also keeps what an update would
     otherwise compute from each sampled room again and again: the egocentric views of obs and
     next_obs (``qnets.egocentric``) and next_obs's no-op actions, computed once when a
-    transition is stored (an update 1.13x faster, 11 of 11 alternating pairs, 2026-12-23)."""
+    transition is stored (20k-step runs 1.11x faster, 5 of 5 alternating pairs, 2026-12-23)."""
 
     def __init__(self, capacity: int, obs_shape: tuple[int, ...], views: bool = False):
         self.capacity, self.size, self.pos = capacity, 0, 0
@@ -278,13 +278,12 @@ def td_targets(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig
     with torch.no_grad():
         next_view = _view(learner, batch, "next_obs", dev)
         q_next = learner.target(next_view, rows, goals)  # [R, heads, A]
-        noops = batch["next_noops"] if "next_noops" in batch else batch["next_obs"]
         if config.double_dqn:
-            best = _without_noops(learner.net(next_view, rows, goals), noops, rows,
+            best = _without_noops(learner.net(next_view, rows, goals), batch, "next_obs", rows,
                                   config).argmax(-1, keepdim=True)
             v_next = q_next.gather(-1, best).squeeze(-1)
         else:
-            v_next = _without_noops(q_next, noops, rows, config).amax(-1)
+            v_next = _without_noops(q_next, batch, "next_obs", rows, config).amax(-1)
         return rows, goals, torch.where(terminal, reward, reward + config.gamma * v_next)
 
 
@@ -295,14 +294,15 @@ def _view(learner: Learner, batch: dict, key: str, device: str):
     return learner.net.view(torch.as_tensor(batch[key], device=device))
 
 
-def _without_noops(q: torch.Tensor, rooms: np.ndarray, rows: torch.Tensor, config: DQNConfig
-                   ) -> torch.Tensor:
-    """``q [R, heads, A]`` with -inf at the actions that change nothing in each row's room
-    (``mask_noops``; else as it is), for the max over actions. ``rooms``: the symbolic
-    observations, or their ``noop_actions`` already computed (``bool [B, A]``)."""
+def _without_noops(q: torch.Tensor, batch: dict, key: str, rows: torch.Tensor,
+                   config: DQNConfig) -> torch.Tensor:
+    """``q [R, heads, A]`` with -inf at the actions that change nothing in each row's room of
+    ``batch[key]`` (``mask_noops``; else as it is), for the max over actions. Next obs's are the
+    replay's kept ones where the batch has them."""
     if not config.mask_noops:
         return q
-    noops = rooms if rooms.dtype == bool and rooms.ndim == 2 else noop_actions(rooms)
+    noops = batch["next_noops"] if key == "next_obs" and "next_noops" in batch \
+        else noop_actions(batch[key])
     return q.masked_fill(torch.as_tensor(noops, device=q.device)[rows][:, None, :], -torch.inf)
 
 
@@ -320,7 +320,7 @@ def td_loss(learner: Learner, batch: dict[str, np.ndarray], config: DQNConfig,
     if config.action_gap:  # advantage learning: a suboptimal action's target lowered by
         with torch.no_grad():  # its advantage, the greedy action's left as it is
             q_now = learner.target(view, rows, goals)
-            best = _without_noops(q_now, batch["obs"], rows, config).amax(-1)
+            best = _without_noops(q_now, batch, "obs", rows, config).amax(-1)
             target = target - config.action_gap * (best - q_now.gather(-1, taken).squeeze(-1))
     return F.smooth_l1_loss(q_taken, target), float(q_taken.detach().mean())
 
