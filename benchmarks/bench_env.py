@@ -24,7 +24,7 @@ import torch
 import goalgebra  # noqa: F401  (registers the environments)
 from goalgebra.core.algebra import CONJUNCTIONS
 from goalgebra.core.env import PickUpObjEnv
-from goalgebra.core.rollout import RoomBatch, joint, seeded_room
+from goalgebra.core.rollout import RoomBatch, forget_rooms, joint
 from goalgebra.translators.feedback import env_reward, env_rewards
 from goalgebra.values.compose import ComposedPolicy
 from goalgebra.values.dqn_run import values_of
@@ -161,7 +161,7 @@ def main() -> None:
     print("|---|---:|---:|---:|")
     medians = {}
     def fresh(case):  # every room drawn anew: RoomBatch keeps seeded rooms it has drawn
-        seeded_room.cache_clear()
+        forget_rooms()
         return case()
     for name, case in {**cases, **timed}.items():
         runs = [fresh(case) for _ in range(args.repeats)]

@@ -3,10 +3,10 @@
 side with an older revision's own path.
 
     .venv/bin/python benchmarks/bench_evaluate.py --run runs/values-d1-s0 \
-        [--compare 79ed854] [--episodes 200] [--repeats 5] [--rooms 128 512 1024]
+        [--compare 79ed854:32 601753a:1024] [--episodes 200] [--repeats 5] [--rooms 128 1024]
 
 79ed854 is the code of 2026-12-18, the day issue 35 measured rollouts at 1.0-1.4x minigrid:
-its rooms were minigrid-built, one task at a time. The older revision reads a copy of the run
+its rooms were minigrid-built, one task at a time (``REV:ROOMS``: its batch). An older revision reads a copy of the run
 folder whose configs lack the settings added since (``extra_distractors``); its weights are
 the same file. Every case runs in its own process on one core, the cases alternating within
 each repeat, each over new rooms (seeds differ by repeat); prints env steps per second
@@ -28,7 +28,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-ADDED_SINCE = ("extra_distractors",)  # DQNConfig settings 79ed854 does not know
+ADDED_SINCE = ("extra_distractors", "action_gap", "mask_noops")  # settings 79ed854 lacks
 
 
 def child(run: str, episodes: int, rooms: int, seed: int) -> None:
@@ -59,6 +59,8 @@ def child(run: str, episodes: int, rooms: int, seed: int) -> None:
 def old_run_folder(run: str, scratch: str) -> str:
     """A copy of ``run`` whose JSON files lack the settings added since the older revision."""
     copy = os.path.join(scratch, "run")
+    if os.path.exists(copy):
+        return copy
     shutil.copytree(run, copy)
     for path in glob.glob(os.path.join(copy, "**", "*.json"), recursive=True):
         with open(path) as f:
@@ -87,12 +89,13 @@ def timed(tree: str, run: str, episodes: int, rooms: int, seed: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--run", required=True, help="a train-values folder (1 distractor)")
-    parser.add_argument("--compare", metavar="REV", help="an older revision to time beside")
+    parser.add_argument("--compare", metavar="REV:ROOMS", nargs="*", default=[],
+                        help="older revisions to time beside, each at its batch size; the "
+                             "ratios are against the first")
     parser.add_argument("--episodes", type=int, default=200, help="episodes a task")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--rooms", type=int, nargs="+", default=[128, 512, 1024],
                         help="this tree's batch sizes")
-    parser.add_argument("--old-rooms", type=int, default=32, help="the older revision's batch")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -100,12 +103,14 @@ def main() -> None:
         return child(args.run, args.episodes, args.rooms[0], args.seed)
     cases = {f"this tree, {n} rooms, tasks together": (ROOT, args.run, n) for n in args.rooms}
     with tempfile.TemporaryDirectory() as scratch:
-        if args.compare:
-            old = os.path.join(scratch, "old")
-            subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", old,
-                            args.compare], check=True, capture_output=True)
-            cases[f"{args.compare}, {args.old_rooms} rooms, one task at a time"] = \
-                (old, old_run_folder(args.run, scratch), args.old_rooms)
+        trees = []
+        for k, spec in enumerate(args.compare):
+            rev, _, rooms = spec.partition(":")
+            trees.append(os.path.join(scratch, f"old-{k}"))
+            subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", trees[-1], rev],
+                           check=True, capture_output=True)
+            cases[f"{rev}, {rooms or 32} rooms"] = (trees[-1], old_run_folder(args.run, scratch),
+                                                    int(rooms or 32))
         try:
             results: dict[str, list[dict]] = {name: [] for name in cases}
             for repeat in range(args.repeats):
@@ -113,8 +118,8 @@ def main() -> None:
                     results[name].append(timed(tree, run, args.episodes, rooms,
                                                args.seed + repeat))
         finally:
-            if args.compare:
-                subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", old],
+            for tree in trees:
+                subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", tree],
                                capture_output=True)
     print(f"| case | env steps/s, median of {args.repeats} | min | max | success |")
     print("|---|---:|---:|---:|---:|")
@@ -126,9 +131,9 @@ def main() -> None:
         print(f"| {name} | {medians[name]:,.0f} | {min(rates):,.0f} | {max(rates):,.0f} | "
               f"{success:.4f} |")
     if args.compare:
-        old = medians[next(name for name in cases if name.startswith(args.compare))]
+        first = next(name for name in cases if not name.startswith("this tree"))
         for name, rate in medians.items():
-            print(f"{name} / {args.compare}: {rate / old:.1f}x")
+            print(f"{name} / {first}: {rate / medians[first]:.2f}x")
 
 
 if __name__ == "__main__":

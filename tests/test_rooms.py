@@ -6,8 +6,9 @@ every observation, reward, termination, goal reached and mission must be identic
 import numpy as np
 import pytest
 
-from goalgebra.core.algebra import EXTENDED, PRIMITIVES
-from goalgebra.core.env import NO_GOAL, PickUpObjEnv
+from goalgebra.core import rollout
+from goalgebra.core.algebra import EXTENDED, PRIMITIVES, describe
+from goalgebra.core.env import NO_GOAL, ROOM_SIZE, PickUpObjEnv
 from goalgebra.core.rollout import MinigridDraws, RoomBatch
 
 TASKS = (None, "pickup_ball", "pickup_red and pickup_key") + PRIMITIVES[3:6] + EXTENDED[:3]
@@ -21,6 +22,44 @@ def test_draws_are_numpys_integers():
             low = int(rng.integers(0, 5))
             high = low + int(rng.choice([1, 2, 3, 4, 7, 18, 1000, 2**31 + 3]))
             assert draws.integers(low, high) == numpy_ints.integers(low, high)
+
+
+def test_lockstep_draws_are_numpys_integers():
+    """Many rooms' draws at once (``seeded_rooms``' way), each room its own numpy generator:
+    2**31 + 3 rejects about half its words, so Lemire's rejection runs room by room."""
+    seeds = np.arange(40, dtype=np.uint64) * 7919
+    numpy_ints = [np.random.Generator(np.random.PCG64(int(s))) for s in seeds]
+    draws, rng = rollout._LockstepDraws(seeds), np.random.default_rng(2)
+    rows = np.arange(len(seeds))
+    while not draws.ran_out.any():
+        high = int(rng.choice([1, 2, 4, 7, 18, 2**31 + 3]))
+        some = rows[rng.random(len(rows)) < 0.7]
+        expected = [numpy_ints[r].integers(0, high) for r in some]
+        got = draws.integers(some, high)
+        assert got[~draws.ran_out[some]].tolist() == \
+            [e for e, out in zip(expected, draws.ran_out[some], strict=True) if not out]
+
+
+@pytest.mark.parametrize(("num_distractors", "words"), [(1, 128), (4, 128), (4, 12)])
+def test_rooms_drawn_together_are_the_envs(num_distractors, words, monkeypatch):
+    """``seeded_rooms`` against minigrid's own reset, seed by seed; 4 distractors reject some
+    layouts as unreachable (~8%: drawn again in lockstep), and 12 words a room run out: those
+    rooms are drawn alone."""
+    alone, one_at_a_time = [], rollout.draw_layout
+    monkeypatch.setattr(rollout, "draw_layout", lambda *a: alone.append(a) or one_at_a_time(*a))
+    monkeypatch.setattr(rollout, "_WORDS", words)
+    rollout.forget_rooms()
+    seeds = list(range(1500))
+    tasks = [TASKS[s % len(TASKS)] for s in seeds]
+    rooms = rollout.seeded_rooms(seeds, tasks, num_distractors, ROOM_SIZE)
+    envs = {task: PickUpObjEnv(num_distractors=num_distractors) for task in TASKS}
+    for seed, task, room in zip(seeds, tasks, rooms, strict=True):
+        obs, info = envs[task].reset(seed=seed, options=None if task is None else {"task": task})
+        assert np.array_equal(room.obs, obs), f"room of seed {seed}"
+        assert np.array_equal(room.present, info["goals_present"])
+        assert describe(room.layout.task, room.layout.goals) == info["mission"]
+    assert len(alone) > 100 if words == 12 else len(alone) < 5
+    rollout.forget_rooms()
 
 
 def drive_side_by_side(num_distractors: int, obs_type: str, rooms: int, episodes: int) -> int:

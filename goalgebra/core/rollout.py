@@ -9,6 +9,7 @@ env over thousands of random action sequences. The gymnasium env stays minigrid'
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -17,6 +18,7 @@ import numpy as np
 from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
 from minigrid.core.grid import Grid
 from minigrid.core.world_object import WorldObj
+from numpy.random.bit_generator import ISeedSequence
 
 from goalgebra.core.algebra import (
     CONJUNCTIONS,
@@ -187,11 +189,229 @@ def drawn(layout: Layout, size: int) -> Drawn:
     return Drawn(layout, room, obs, present, _task(layout.task)[2])
 
 
-@lru_cache(maxsize=8192)
+KEPT_ROOMS = 8192  # seeded rooms kept: evaluations and env rewards draw the same seeds again
+_kept: OrderedDict[tuple, Drawn] = OrderedDict()
+
+
+def _keep(key: tuple, room: Drawn) -> Drawn:
+    _kept[key] = room
+    if len(_kept) > KEPT_ROOMS:
+        _kept.popitem(last=False)
+    return room
+
+
 def seeded_room(seed: int, task: str | Expr | None, num_distractors: int, size: int) -> Drawn:
-    """The room ``PickUpObjEnv.reset(seed=seed)`` draws, kept: evaluations and env rewards
-    draw the same seeds again (the samples of one translator step share their rooms)."""
-    return drawn(draw_layout(MinigridDraws(seed), task, num_distractors, size), size)
+    """The room ``PickUpObjEnv.reset(seed=seed)`` draws, kept (the samples of one translator
+    step share their rooms)."""
+    key = (seed, task, num_distractors, size)
+    if key in _kept:
+        _kept.move_to_end(key)
+        return _kept[key]
+    return _keep(key, drawn(draw_layout(MinigridDraws(seed), task, num_distractors, size), size))
+
+
+def forget_rooms() -> None:
+    """Drop the kept rooms (benchmarks time fresh draws)."""
+    _kept.clear()
+
+
+# --- many rooms drawn at once ----------------------------------------------------------------
+# The same draws as ``draw_layout``, for a batch of seeds: numpy's SeedSequence hashing as array
+# operations (its constants: numpy/random/bit_generator.pyx), each room's PCG64 words read in one
+# block, then minigrid's program run in lockstep, every rejection loop over the rooms still
+# drawing. A room whose words run out or whose layout fails the reachability check (it would be
+# redrawn from the words that follow) is drawn one at a time instead.
+
+_MASK32 = 0xFFFFFFFF
+_INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715
+TOGETHER = 100  # fewer new rooms than this are drawn one at a time (as fast below ~100)
+_WORDS = 128  # 32-bit words read per room; one with 4 distractors draws 38 (median), 66 (99%)
+
+
+def _seed_states(seeds: np.ndarray) -> np.ndarray:
+    """``SeedSequence(seed).generate_state(4, np.uint64)`` of each seed (``uint64 [n]``, each
+    under 2**64: its entropy is at most 2 words, so the pool of 4 takes it whole)."""
+    h = [_INIT_A]
+
+    def hashmix(value: np.ndarray) -> np.ndarray:
+        value = value ^ h[0]
+        h[0] = h[0] * _MULT_A & _MASK32
+        value = value * h[0] & _MASK32
+        return value ^ value >> 16
+
+    def mix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        result = (x * _MIX_L - y * _MIX_R) & _MASK32
+        return result ^ result >> 16
+
+    zero = np.zeros_like(seeds)
+    pool = [hashmix(w) for w in (seeds & _MASK32, seeds >> 32, zero, zero)]
+    for src in range(4):
+        for dst in range(4):
+            if src != dst:
+                pool[dst] = mix(pool[dst], hashmix(pool[src]))
+    out, hb = [], _INIT_B
+    for i in range(8):
+        value = pool[i % 4] ^ hb
+        hb = hb * _MULT_B & _MASK32
+        value = value * hb & _MASK32
+        out.append(value ^ value >> 16)
+    return np.stack([out[2 * k] | out[2 * k + 1] << 32 for k in range(4)], axis=1)
+
+
+class _GivenState(ISeedSequence):
+    """A seed sequence whose state is already computed (``_seed_states``)."""
+
+    def __init__(self, state: np.ndarray):
+        self.state = state
+
+    def generate_state(self, n_words: int, dtype=np.uint32) -> np.ndarray:
+        return self.state
+
+
+class _LockstepDraws:
+    """``MinigridDraws.integers`` for many rooms at once, each room reading its own words."""
+
+    def __init__(self, seeds: np.ndarray):
+        raw = np.stack([np.random.PCG64(_GivenState(s)).random_raw(_WORDS // 2)
+                        for s in _seed_states(seeds)])
+        self.words = np.stack([raw & _MASK32, raw >> 32], axis=2).reshape(len(seeds), _WORDS)
+        self.next = np.zeros(len(seeds), dtype=np.int64)
+        self.ran_out = np.zeros(len(seeds), dtype=bool)
+
+    def still(self, rooms: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The rows of ``rows`` (into ``rooms``) whose room's words have not run out (those
+        rooms are drawn alone)."""
+        return rows[~self.ran_out[rooms[rows]]]
+
+    def integers(self, rows: np.ndarray, high: int | np.ndarray) -> np.ndarray:
+        """A draw in ``[0, high)`` for each room of ``rows`` (``high`` per row or for all)."""
+        if not np.isscalar(high):  # a range per room: those of one value draw nothing
+            high = np.asarray(high, dtype=np.uint64)
+            out, at = np.zeros(len(rows), dtype=np.int64), np.flatnonzero(high > 1)
+            for value in np.unique(high[at]).tolist():
+                some = at[high[at] == value]
+                out[some] = self.integers(rows[some], value)
+            return out
+        if high == 1 or not len(rows):
+            return np.zeros(len(rows), dtype=np.int64)
+        k = self.next[rows]
+        self.next[rows] = k + 1
+        out = k >= _WORDS
+        if out.any():
+            self.ran_out[rows[out]] = True
+            k = np.minimum(k, _WORDS - 1)
+        m = self.words[rows, k] * np.uint64(high)
+        again = ((m & _MASK32) < (2**32 - high) % high) & ~out  # Lemire's rejection
+        result = (m >> 32).astype(np.int64)
+        if again.any():
+            result[again] = self.integers(rows[again], high)
+        return result
+
+
+def _cells_of(bits: np.ndarray, size: int) -> np.ndarray:
+    return np.stack([bits // size, bits % size], axis=-1)
+
+
+def seeded_rooms(seeds: Sequence[int], tasks: Sequence[str | Expr | None], num_distractors: int,
+                 size: int) -> list[Drawn]:
+    """``seeded_room`` of each (seed, task), drawn together (and kept)."""
+    keys = [(s, t, num_distractors, size) for s, t in zip(seeds, tasks, strict=True)]
+    new = [i for i, key in enumerate(keys) if key not in _kept]
+    if len(new) >= TOGETHER and size * size <= 64 and all(0 <= seeds[i] < 2**64 for i in new):
+        for i, room in zip(new, _draw_together([seeds[i] for i in new], [tasks[i] for i in new],
+                                               num_distractors, size), strict=True):
+            _keep(keys[i], room)
+    return [seeded_room(*key) for key in keys]
+
+
+def _draw_together(seeds: list[int], tasks: list[str | Expr | None], num_distractors: int,
+                   size: int) -> list[Drawn]:
+    n, centre, k = len(seeds), size // 2, num_distractors + 1
+    x, y = np.divmod(np.arange(size * size), size)
+    off_centre = np.abs(x - centre) + np.abs(y - centre) > 1  # where an object may lie
+    wall, floor = _walls(size)
+    draws = _LockstepDraws(np.array(seeds, dtype=np.uint64))
+    exprs, masks = [None] * n, [None] * n
+    goals, cells = np.zeros((n, k), dtype=np.int64), np.zeros((n, k), dtype=np.int64)
+    agent, direction = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    todo = np.arange(n)  # rooms still to draw (again, after a reachability rejection)
+    while len(todo):
+        m, every = len(todo), np.arange(len(todo))
+        conj = draws.integers(todo, [1 if tasks[i] is not None else len(CONJUNCTIONS)
+                                     for i in todo.tolist()])
+        accepted = []
+        for i, c in zip(todo.tolist(), conj.tolist(), strict=True):
+            exprs[i], goals_of_task, masks[i] = _task(CONJUNCTIONS[c] if tasks[i] is None
+                                                      else tasks[i])
+            accepted.append(goals_of_task)
+        table = np.zeros((m, NUM_GOALS), dtype=np.int64)
+        for r, goals_of_task in enumerate(accepted):
+            table[r, :len(goals_of_task)] = goals_of_task
+        goals[todo, 0] = table[every, draws.integers(todo, [len(a) for a in accepted])]
+        for j in range(1, k):
+            goals[todo, j] = draws.integers(todo, NUM_GOALS)
+        taken = np.repeat(np.array(wall)[None], m, axis=0)
+        is_object = np.zeros((m, size * size), dtype=bool)
+        for j in range(k):
+            rows = every
+            while len(rows):
+                x, y = draws.integers(todo[rows], size), draws.integers(todo[rows], size)
+                ok = ~taken[rows, x * size + y] & off_centre[x * size + y]
+                cells[todo[rows[ok]], j] = cell = x[ok] * size + y[ok]
+                taken[rows[ok], cell] = is_object[rows[ok], cell] = True
+                rows = draws.still(todo, rows[~ok])
+        rows = every
+        while len(rows):
+            free = rows
+            while len(free):
+                x, y = draws.integers(todo[free], size), draws.integers(todo[free], size)
+                ok = ~taken[free, x * size + y]
+                agent[todo[free[ok]]] = x[ok] * size + y[ok]
+                free = draws.still(todo, free[~ok])
+            turn = draws.integers(todo[rows], 4)
+            front = agent[todo[rows]] + DIR_VEC[turn, 0] * size + DIR_VEC[turn, 1]
+            direction[todo[rows]] = turn
+            rows = draws.still(todo, rows[is_object[rows, front]])
+        todo = todo[~_reachable(floor, cells[todo], agent[todo], size) & ~draws.ran_out[todo]]
+    xy, agent_xy = _cells_of(cells, size).tolist(), _cells_of(agent, size).tolist()
+    rooms = np.repeat(empty_room(size, size)[None], n, axis=0)
+    kinds = np.array([(OBJECT_TO_IDX[t], COLOR_TO_IDX[c], 0) for c, t in GOALS], dtype=np.uint8)
+    every = np.arange(n)
+    rooms[every[:, None], cells // size, cells % size] = kinds[goals]
+    obs = rooms.copy()
+    obs[every, agent // size, agent % size] = np.stack(
+        [np.full(n, AGENT_CODE), np.full(n, AGENT_COLOUR), direction], axis=1)
+    present = np.zeros((n, NUM_GOALS), dtype=bool)
+    present[every[:, None], goals] = True
+    out = []
+    for i in range(n):
+        if draws.ran_out[i]:  # drawn alone, from the start
+            out.append(drawn(draw_layout(MinigridDraws(seeds[i]), tasks[i], num_distractors,
+                                         size), size))
+            continue
+        layout = Layout(exprs[i], tuple(goals[i].tolist()), tuple(map(tuple, xy[i])),
+                        tuple(agent_xy[i]), int(direction[i]))
+        out.append(Drawn(layout, rooms[i], obs[i], present[i], masks[i]))
+    return out
+
+
+def _reachable(floor: int, cells: np.ndarray, agent: np.ndarray, size: int) -> np.ndarray:
+    """``env.objects_reachable`` of many rooms (``cells [n, objects]``, ``agent [n]``) on
+    64-bit boards."""
+    one, step = np.uint64(1), np.uint64(size)
+    walkable = np.uint64(floor) & ~np.bitwise_or.reduce(one << cells.astype(np.uint64), axis=1)
+
+    def around(c: np.ndarray) -> np.ndarray:
+        return c << one | c >> one | c << step | c >> step
+
+    reached = (one << agent.astype(np.uint64)) & walkable
+    while True:
+        grown = (reached | around(reached)) & walkable
+        if (grown == reached).all():
+            break
+        reached = grown
+    return np.all(around(one << cells.astype(np.uint64)) & reached[:, None] != 0, axis=1)
 
 
 def encode(layout: Layout, size: int) -> np.ndarray:
@@ -295,6 +515,12 @@ class RoomBatch:
         self.obs[slot] = room.obs if self.obs_type == "symbolic" else \
             self.observe(np.array([slot]))[0]
 
+    def draw_ahead(self, seeds: Sequence[int], tasks: Sequence[str | Expr | None]) -> None:
+        """Draw the rooms that ``reset_room`` will be asked for (each seed with its task) in
+        one batch, where every room holds the same number of distractors."""
+        if (self.distractors == self.num_distractors).all():
+            seeded_rooms(seeds, tasks, self.num_distractors, self.size)
+
     def mission(self, slot: int) -> str:
         """Room ``slot``'s mission in BabyAI's wording (``info["mission"]`` of the env)."""
         layout = self.layouts[slot]
@@ -373,6 +599,8 @@ class RoomBatch:
             self.reset_room(slot, episode_seed(seed, i), tasks[job])
             running[slot], job_of_slot[slot] = (job, i), job
 
+        self.draw_ahead([episode_seed(seed, i) for i in range(episodes) for _ in tasks],
+                        [task for _ in range(episodes) for task in tasks])
         for slot in range(min(len(self), episodes * len(tasks))):
             start(slot)
         while running:

@@ -183,6 +183,7 @@ def adam(parameters, lr: float) -> torch.optim.Adam:
 
 # --- replay ----------------------------------------------------------------------------------
 
+DRAWN_AHEAD = 256  # rooms of the coming episodes drawn in one batch (rollout.seeded_rooms)
 REPLAY_FIELDS = ("obs", "action", "next_obs", "reached", "present")  # what a checkpoint keeps
 
 
@@ -368,6 +369,10 @@ class Experience:
             self._start(i)
 
     def _start(self, i: int) -> None:
+        if self.started % DRAWN_AHEAD == 0:
+            seeds = range(self.seed_base + self.started, self.seed_base + self.started +
+                          DRAWN_AHEAD)
+            self.rooms.draw_ahead(seeds, [None] * DRAWN_AHEAD)
         self.seeds[i], self.actions[i] = self.seed_base + self.started, []
         self.started += 1
         self.rooms.reset_room(i, self.seeds[i])
