@@ -6,11 +6,11 @@ side with an older revision's own path.
         [--compare 79ed854:32 601753a:1024] [--episodes 200] [--repeats 5] [--rooms 128 1024]
 
 79ed854 is the code of 2026-12-18, the day issue 35 measured rollouts at 1.0-1.4x minigrid:
-its rooms were minigrid-built, one task at a time (``REV:ROOMS``: its batch). An older revision reads a copy of the run
-folder whose configs lack the settings added since (``extra_distractors``); its weights are
-the same file. Every case runs in its own process on one core, the cases alternating within
-each repeat, each over new rooms (seeds differ by repeat); prints env steps per second
-(median), the success (the same in every case: the same rooms and policy) and the ratios.
+its rooms were minigrid-built, one task at a time (``REV:ROOMS``: a revision and its batch). An
+older revision reads a copy of the run folder whose configs lack the settings added since
+(``ADDED_SINCE``); its weights are the same file. Every case runs in its own process on one
+core, the cases alternating within each repeat, each over new rooms (seeds differ by repeat);
+prints env steps per second (median), the success and the ratios against the first revision.
 """
 
 from __future__ import annotations

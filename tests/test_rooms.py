@@ -51,7 +51,10 @@ def test_rooms_drawn_together_are_the_envs(num_distractors, words, monkeypatch):
     rollout.forget_rooms()
     seeds = list(range(1500))
     tasks = [TASKS[s % len(TASKS)] for s in seeds]
-    rooms = rollout.seeded_rooms(seeds, tasks, num_distractors, ROOM_SIZE)
+    rooms = rollout.seeded_rooms(seeds + seeds[:200], tasks + tasks[:200], num_distractors,
+                                 ROOM_SIZE)
+    assert all(a is b for a, b in zip(rooms[:200], rooms[-200:], strict=True))  # drawn once
+    rooms = rooms[:len(seeds)]
     envs = {task: PickUpObjEnv(num_distractors=num_distractors) for task in TASKS}
     for seed, task, room in zip(seeds, tasks, rooms, strict=True):
         obs, info = envs[task].reset(seed=seed, options=None if task is None else {"task": task})

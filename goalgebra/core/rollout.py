@@ -317,11 +317,12 @@ def seeded_rooms(seeds: Sequence[int], tasks: Sequence[str | Expr | None], num_d
                  size: int) -> list[Drawn]:
     """``seeded_room`` of each (seed, task), drawn together (and kept)."""
     keys = [(s, t, num_distractors, size) for s, t in zip(seeds, tasks, strict=True)]
-    new = [i for i, key in enumerate(keys) if key not in _kept]
-    if len(new) >= TOGETHER and size * size <= 64 and all(0 <= seeds[i] < 2**64 for i in new):
-        for i, room in zip(new, _draw_together([seeds[i] for i in new], [tasks[i] for i in new],
-                                               num_distractors, size), strict=True):
-            _keep(keys[i], room)
+    new = list(dict.fromkeys(key for key in keys if key not in _kept))
+    if len(new) >= TOGETHER and size * size <= 64 and all(0 <= key[0] < 2**64 for key in new):
+        for key, room in zip(new, _draw_together([key[0] for key in new],
+                                                 [key[1] for key in new], num_distractors, size),
+                             strict=True):
+            _keep(key, room)
     return [seeded_room(*key) for key in keys]
 
 
