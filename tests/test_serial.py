@@ -5,6 +5,7 @@ import json
 
 import pytest
 
+from goalgebra.core.algebra import CONJUNCTIONS, goal_indices, parse
 from goalgebra.experiments.records import CSV_COLUMNS, load_trials, summarize
 from goalgebra.experiments.serial import PRESETS, SerialConfig, run_serial
 from goalgebra.translators.finetune import FinetuneConfig
@@ -69,6 +70,11 @@ def test_one_task_learned_with_the_best_preset_reads_every_mission(tmp_path):
     assert all(record["zero_shot"][1]) and all(record["other_wordings"][1])
     assert all(record["synonyms"][1])  # "pick up the violet sphere", ...
     assert record["env_steps"] == [0, 0] and record["updates"][1] == 0
+    # the expressions read are kept beside their marks: right where the goal set is the truth's
+    assert [len(texts) for texts in record["readings"]] == [18, 18, 18]
+    for texts, marks in zip(record["readings"], record["zero_shot"], strict=True):
+        assert marks == [goal_indices(parse(text)) == goal_indices(truth)
+                         for text, truth in zip(texts, CONJUNCTIONS, strict=True)]
     back, meta = load_translator(str(tmp_path / "trial-0"))
     assert back.distinct and meta["config"]["coverage"] == 5.0
 

@@ -6,7 +6,8 @@ Each task is trained until solved (checked at step 0, so a task the model alread
 costs 0 steps) or ``max_steps``. After each task every one of the 18 missions is translated
 greedily (zero-shot for the ones not yet trained) and counted correct when the expression's
 goal set is the true one; the same for the missions in other wordings and with synonyms
-(``algebra.reading_sets``), which are never trained on.
+(``algebra.reading_sets``), which are never trained on. The record keeps the 18 missions'
+expressions too (``readings``), before the first task and after each.
 
 Two presets, one ``SerialConfig`` each: ``best`` (the default everywhere: the pointer
 translator with the settings that measured best) and ``paper`` (the paper's protocol: the
@@ -147,6 +148,7 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
               **{name: [] for name in reads}}
 
     record["distinct_readings"] = []  # of the 18 missions: 1 means one output for them all
+    record["readings"] = []  # the 18 missions' greedy expressions, before and after each task
 
     def read_all() -> None:
         for name, (missions, truths) in reads.items():
@@ -154,6 +156,7 @@ def trial(config: SerialConfig, index: int, values: ValueFunctions,
             record[name].append(accuracy(translator, missions, truths, texts))
             if name == "zero_shot":
                 record["distinct_readings"].append(len(set(texts)))
+                record["readings"].append(texts)
 
     read_all()
     for k, (mission, task) in enumerate(series):
