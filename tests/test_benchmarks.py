@@ -111,3 +111,23 @@ def test_every_script_is_run_here():
     source = Path(__file__).read_text()
     scripts = {p.name for p in (ROOT / "benchmarks").glob("*.py")}
     assert {s for s in scripts if f'"{s}"' not in source} == set()
+
+
+def test_wrong_readings_sorts_each_untrained_mission_by_what_it_got_right(tmp_path):
+    """A hand-made record: after task 1 (red box trained), of the 17 untrained missions the red
+    ball is read right, the red key as the red box (the last task's), the blue box as the blue
+    key (colour right), the blue ball as the red ball (type right), the blue key invalidly, and
+    the other 12 as 'pickup_grey' (other: a colour alone)."""
+    from goalgebra.core.algebra import CONJUNCTIONS
+
+    after = ["pickup_grey"] * 18
+    after[:6] = ["pickup_red and pickup_box", "pickup_red and pickup_ball",
+                 "pickup_red and pickup_box", "pickup_blue and pickup_key",
+                 "pickup_red and pickup_ball", "and pickup_key"]
+    record = {"order": [CONJUNCTIONS[0], CONJUNCTIONS[5]],
+              "readings": [list(CONJUNCTIONS), after]}
+    (tmp_path / "trials.jsonl").write_text(json.dumps(record) + "\n")
+    out = script("wrong_readings.py", str(tmp_path), "--after", "0", "1")
+    rows = [line.split(" | ") for line in out.splitlines() if line.startswith(f"| {tmp_path.name}")]
+    assert rows[0][3:] == ["100%", "0%", "0%", "0%", "0%", "0% |"]  # before: all 18 right
+    assert [round(float(x.strip(" |%")) * 17 / 100) for x in rows[1][3:]] == [1, 1, 1, 1, 1, 12]
