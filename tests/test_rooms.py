@@ -40,20 +40,22 @@ def test_lockstep_draws_are_numpys_integers():
             [e for e, out in zip(expected, draws.ran_out[some], strict=True) if not out]
 
 
-@pytest.mark.parametrize(("num_distractors", "words"), [(1, 128), (4, 128), (4, 12)])
-def test_rooms_drawn_together_are_the_envs(num_distractors, words, monkeypatch):
+@pytest.mark.parametrize(("num_distractors", "words", "count"),
+                         [(1, 128, 1500), (4, 128, 1500), (4, 12, 1500), (4, 128, 60)])
+def test_rooms_drawn_together_are_the_envs(num_distractors, words, count, monkeypatch):
     """``seeded_rooms`` against minigrid's own reset, seed by seed; 4 distractors reject some
     layouts as unreachable (~8%: drawn again in lockstep), and 12 words a room run out: those
-    rooms are drawn alone."""
+    rooms are drawn alone, as are all of a batch under ``TOGETHER`` (their seeds hashed
+    together)."""
     alone, one_at_a_time = [], rollout.draw_layout
     monkeypatch.setattr(rollout, "draw_layout", lambda *a: alone.append(a) or one_at_a_time(*a))
     monkeypatch.setattr(rollout, "_WORDS", words)
     rollout.forget_rooms()
-    seeds = list(range(1500))
+    seeds = list(range(count))
     tasks = [TASKS[s % len(TASKS)] for s in seeds]
-    rooms = rollout.seeded_rooms(seeds + seeds[:200], tasks + tasks[:200], num_distractors,
+    rooms = rollout.seeded_rooms(seeds + seeds[:20], tasks + tasks[:20], num_distractors,
                                  ROOM_SIZE)
-    assert all(a is b for a, b in zip(rooms[:200], rooms[-200:], strict=True))  # drawn once
+    assert all(a is b for a, b in zip(rooms[:20], rooms[-20:], strict=True))  # drawn once
     rooms = rooms[:len(seeds)]
     envs = {task: PickUpObjEnv(num_distractors=num_distractors) for task in TASKS}
     for seed, task, room in zip(seeds, tasks, rooms, strict=True):
@@ -61,7 +63,8 @@ def test_rooms_drawn_together_are_the_envs(num_distractors, words, monkeypatch):
         assert np.array_equal(room.obs, obs), f"room of seed {seed}"
         assert np.array_equal(room.present, info["goals_present"])
         assert describe(room.layout.task, room.layout.goals) == info["mission"]
-    assert len(alone) > 100 if words == 12 else len(alone) < 5
+    assert len(alone) > 100 if words == 12 else len(alone) == count if count < 100 else \
+        len(alone) < 5
     rollout.forget_rooms()
 
 

@@ -86,8 +86,10 @@ class MinigridDraws:
 
     BLOCK = 16  # 64-bit outputs read at a time: about what one room draws
 
-    def __init__(self, seed: int | None):
-        self.next_word = self._words(np.random.PCG64(seed)).__next__
+    def __init__(self, seed: int | None, state: np.ndarray | None = None):
+        """``state``: the seed's SeedSequence state when already computed (``_seed_states``)."""
+        bits = np.random.PCG64(seed if state is None else _GivenState(state))
+        self.next_word = self._words(bits).__next__
 
     @classmethod
     def _words(cls, bits: np.random.PCG64) -> Iterator[int]:
@@ -318,10 +320,17 @@ def seeded_rooms(seeds: Sequence[int], tasks: Sequence[str | Expr | None], num_d
     """``seeded_room`` of each (seed, task), drawn together (and kept)."""
     keys = [(s, t, num_distractors, size) for s, t in zip(seeds, tasks, strict=True)]
     new = list(dict.fromkeys(key for key in keys if key not in _kept))
-    if len(new) >= TOGETHER and size * size <= 64 and all(0 <= key[0] < 2**64 for key in new):
-        for key, room in zip(new, _draw_together([key[0] for key in new],
-                                                 [key[1] for key in new], num_distractors, size),
-                             strict=True):
+    if len(new) > 1 and all(0 <= key[0] < 2**64 for key in new):
+        seeds_of_new = [key[0] for key in new]
+        if len(new) >= TOGETHER and size * size <= 64:
+            rooms = _draw_together(seeds_of_new, [key[1] for key in new], num_distractors, size)
+        else:  # one at a time, the seeds hashed together
+            rooms = [drawn(draw_layout(MinigridDraws(key[0], state), key[1], num_distractors,
+                                       size), size)
+                     for key, state in zip(new, _seed_states(np.array(seeds_of_new,
+                                                                      dtype=np.uint64)),
+                                           strict=True)]
+        for key, room in zip(new, rooms, strict=True):
             _keep(key, room)
     return [seeded_room(*key) for key in keys]
 
