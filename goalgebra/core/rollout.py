@@ -221,13 +221,13 @@ def forget_rooms() -> None:
 # The same draws as ``draw_layout``, for a batch of seeds: numpy's SeedSequence hashing as array
 # operations (its constants: numpy/random/bit_generator.pyx), each room's PCG64 words read in one
 # block, then minigrid's program run in lockstep, every rejection loop over the rooms still
-# drawing. A room whose words run out or whose layout fails the reachability check (it would be
-# redrawn from the words that follow) is drawn one at a time instead.
+# drawing; rooms that fail the reachability check are drawn again from the words that follow,
+# as minigrid redraws them. A room whose words run out is drawn one at a time instead.
 
 _MASK32 = 0xFFFFFFFF
 _INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
 _MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715
-TOGETHER = 100  # fewer new rooms than this are drawn one at a time (as fast below ~100)
+TOGETHER = 100  # fewer new rooms than this are drawn one at a time (the lockstep gains nothing)
 _WORDS = 128  # 32-bit words read per room; one with 4 distractors draws 38 (median), 66 (99%)
 
 
