@@ -3,11 +3,13 @@ sorted by what its greedy expression got right (from the ``readings`` a trial's 
 
     .venv/bin/python benchmarks/wrong_readings.py runs/control/denoise-reinforce-logic [--after 1]
 
-Classes, first match: ``right`` (the goal set is the mission's); ``last task's`` (the
-expression of the task trained last: the new mission read as the old one); ``colour right``
-/ ``type right`` (a conjunction of one colour and one type, one of the two the mission's);
-``invalid`` (no expression); ``other``. The colour/type split tells a model that copies one
-word of the mission from one that maps every mission to what it was last rewarded for.
+Classes, first match: ``right`` (the goal set is the mission's); ``as the last task`` (the
+expression the task trained last is read as now: every mission read as that one); ``colour
+alone`` / ``type alone`` (the mission's colour or type and nothing else, which the solved check's
+rollouts can pass: another object of that colour or type is rare in the room); ``one word``
+(one kind of object, of the mission's colour or type but not both); ``invalid``; ``other``. The
+split tells a model that copies words of the mission from one that maps every mission to what
+it was last rewarded for.
 """
 
 from __future__ import annotations
@@ -17,42 +19,40 @@ import collections
 import json
 import os
 
-from goalgebra.core.algebra import (
-    CONJUNCTIONS,
-    AlgebraError,
-    equivalent,
-    goal_indices,
-    kind_of,
-    parse,
-)
+from goalgebra.core.algebra import CONJUNCTIONS, AlgebraError, goal_indices, kind_of, parse
 
-CLASSES = ("right", "last task's", "colour right", "type right", "invalid", "other")
-
-
-def kind_read(text: str) -> tuple[str, str] | None:
-    """(colour, type) of an expression that accepts exactly one kind of object, else None."""
-    try:
-        goals = goal_indices(parse(text))
-    except AlgebraError:
-        return None
-    return kind_of(CONJUNCTIONS[goals[0]]) if len(goals) == 1 else None
+CLASSES = ("right", "as the last task", "colour alone", "type alone", "one word", "invalid",
+           "other")
 
 
 def classify(text: str, truth: str, last: str | None) -> str:
+    """``text``'s class as a reading of ``truth`` (a conjunction), ``last``: the reading of the
+    task trained last."""
     try:
-        expr = parse(text)
+        goals = set(goal_indices(parse(text)))
     except AlgebraError:
         return "invalid"
-    if equivalent(expr, truth):
+    if goals == set(goal_indices(truth)):
         return "right"
-    if last is not None and equivalent(expr, last):
-        return "last task's"
-    read, (colour, type_) = kind_read(text), kind_of(truth)
-    if read is not None and read[0] == colour:
-        return "colour right"
-    if read is not None and read[1] == type_:
-        return "type right"
+    if last is not None and goals == _goal_set(last):
+        return "as the last task"
+    colour, type_ = kind_of(truth)
+    if goals == set(goal_indices(f"pickup_{colour}")):
+        return "colour alone"
+    if goals == set(goal_indices(f"pickup_{type_}")):
+        return "type alone"
+    if len(goals) == 1:
+        read = kind_of(CONJUNCTIONS[next(iter(goals))])
+        if (read[0] == colour) != (read[1] == type_):
+            return "one word"
     return "other"
+
+
+def _goal_set(text: str) -> set[int] | None:
+    try:
+        return set(goal_indices(parse(text)))
+    except AlgebraError:
+        return None
 
 
 def counts(records: list[dict], after: int) -> collections.Counter:
@@ -62,8 +62,9 @@ def counts(records: list[dict], after: int) -> collections.Counter:
         if len(record.get("readings", [])) <= after:
             continue
         trained = set(record["order"][:after])
-        last = record["order"][after - 1] if after else None
-        for text, truth in zip(record["readings"][after], CONJUNCTIONS, strict=True):
+        texts = record["readings"][after]
+        last = texts[CONJUNCTIONS.index(record["order"][after - 1])] if after else None
+        for text, truth in zip(texts, CONJUNCTIONS, strict=True):
             if truth not in trained:
                 out[classify(text, truth, last)] += 1
     return out

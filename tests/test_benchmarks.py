@@ -114,20 +114,24 @@ def test_every_script_is_run_here():
 
 
 def test_wrong_readings_sorts_each_untrained_mission_by_what_it_got_right(tmp_path):
-    """A hand-made record: after task 1 (red box trained), of the 17 untrained missions the red
-    ball is read right, the red key as the red box (the last task's), the blue box as the blue
-    key (colour right), the blue ball as the red ball (type right), the blue key invalidly, and
-    the other 12 as 'pickup_grey' (other: a colour alone)."""
+    """A hand-made record: task 1 (the red box) is read as the red key after it; of the 17
+    untrained missions the red ball is read right, the red key as the red box (one word: the
+    colour), the blue box as "pickup_blue" (colour alone), the blue ball as "pickup_ball" (type
+    alone), the blue key as the red key (as the last task), the green box invalidly and the
+    other 11 as an expression no object satisfies (other)."""
     from goalgebra.core.algebra import CONJUNCTIONS
 
-    after = ["pickup_grey"] * 18
-    after[:6] = ["pickup_red and pickup_box", "pickup_red and pickup_ball",
-                 "pickup_red and pickup_box", "pickup_blue and pickup_key",
-                 "pickup_red and pickup_ball", "and pickup_key"]
-    record = {"order": [CONJUNCTIONS[0], CONJUNCTIONS[5]],
+    after = ["pickup_box and pickup_key"] * 18
+    after[:7] = ["pickup_red and pickup_key", "pickup_red and pickup_ball",
+                 "pickup_red and pickup_box", "pickup_blue", "pickup_ball and pickup_ball",
+                 "pickup_red and pickup_key", "and pickup_key"]
+    assert CONJUNCTIONS[5] == "pickup_blue and pickup_key" and CONJUNCTIONS[6].startswith(
+        "pickup_green")
+    record = {"order": [CONJUNCTIONS[0], CONJUNCTIONS[8]],
               "readings": [list(CONJUNCTIONS), after]}
     (tmp_path / "trials.jsonl").write_text(json.dumps(record) + "\n")
     out = script("wrong_readings.py", str(tmp_path), "--after", "0", "1")
     rows = [line.split(" | ") for line in out.splitlines() if line.startswith(f"| {tmp_path.name}")]
-    assert rows[0][3:] == ["100%", "0%", "0%", "0%", "0%", "0% |"]  # before: all 18 right
-    assert [round(float(x.strip(" |%")) * 17 / 100) for x in rows[1][3:]] == [1, 1, 1, 1, 1, 12]
+    assert rows[0][3:] == ["100%", "0%", "0%", "0%", "0%", "0%", "0% |"]  # before: all 18 right
+    assert [round(float(x.strip(" |%")) * 17 / 100) for x in rows[1][3:]] == [1, 1, 1, 1, 1, 1,
+                                                                              11]
