@@ -1,5 +1,6 @@
 """What a series' wrong readings are: after task k, each of the 18 missions not trained yet
-sorted by what its greedy expression got right (from the ``readings`` a trial's record keeps).
+sorted by what its greedy expression got right, and the mission of task k itself, just solved
+(from the ``readings`` a trial's record keeps).
 
     .venv/bin/python benchmarks/wrong_readings.py runs/control/denoise-reinforce-logic [--after 1]
 
@@ -55,17 +56,20 @@ def _goal_set(text: str) -> set[int] | None:
         return None
 
 
-def counts(records: list[dict], after: int) -> collections.Counter:
-    """Classes of the untrained missions' readings after task ``after`` (0: before any)."""
+def counts(records: list[dict], after: int, own: bool = False) -> collections.Counter:
+    """Classes of the untrained missions' readings after task ``after`` (0: before any), or
+    (``own``) of the mission of task ``after`` itself, just solved."""
     out: collections.Counter = collections.Counter()
     for record in records:
-        if len(record.get("readings", [])) <= after:
+        if len(record.get("readings", [])) <= after or (own and not after):
             continue
         trained = set(record["order"][:after])
         texts = record["readings"][after]
         last = texts[CONJUNCTIONS.index(record["order"][after - 1])] if after else None
         for text, truth in zip(texts, CONJUNCTIONS, strict=True):
-            if truth not in trained:
+            if own and truth == record["order"][after - 1]:
+                out[classify(text, truth, None)] += 1
+            elif not own and truth not in trained:
                 out[classify(text, truth, last)] += 1
     return out
 
@@ -76,19 +80,21 @@ def main() -> None:
     parser.add_argument("--after", type=int, nargs="+", default=[0, 1, 2],
                         help="tasks trained before the reading")
     args = parser.parse_args()
-    print("| folder | after task | trials | " + " | ".join(CLASSES) + " |")
-    print("|---|---:|---:|" + "---:|" * len(CLASSES))
+    print("| folder | after task | missions | trials | " + " | ".join(CLASSES) + " |")
+    print("|---|---:|---|---:|" + "---:|" * len(CLASSES))
     for folder in args.folders:
         with open(os.path.join(folder, "trials.jsonl")) as f:
             records = [json.loads(line) for line in f if line.strip()]
         for after in args.after:
-            c = counts(records, after)
-            total = sum(c.values())
-            if not total:
-                continue
-            trials = sum(len(r.get("readings", [])) > after for r in records)
-            print(f"| {os.path.basename(folder.rstrip('/'))} | {after} | {trials} | "
-                  + " | ".join(f"{c[k] / total:.0%}" for k in CLASSES) + " |")
+            for own in (False, True):
+                c = counts(records, after, own)
+                total = sum(c.values())
+                if not total:
+                    continue
+                trials = sum(len(r.get("readings", [])) > after for r in records)
+                print(f"| {os.path.basename(folder.rstrip('/'))} | {after} | "
+                      f"{'its own' if own else 'untrained'} | {trials} | "
+                      + " | ".join(f"{c[k] / total:.0%}" for k in CLASSES) + " |")
 
 
 if __name__ == "__main__":

@@ -132,6 +132,8 @@ def test_wrong_readings_sorts_each_untrained_mission_by_what_it_got_right(tmp_pa
     (tmp_path / "trials.jsonl").write_text(json.dumps(record) + "\n")
     out = script("wrong_readings.py", str(tmp_path), "--after", "0", "1")
     rows = [line.split(" | ") for line in out.splitlines() if line.startswith(f"| {tmp_path.name}")]
-    assert rows[0][3:] == ["100%", "0%", "0%", "0%", "0%", "0%", "0% |"]  # before: all 18 right
-    assert [round(float(x.strip(" |%")) * 17 / 100) for x in rows[1][3:]] == [1, 1, 1, 1, 1, 1,
-                                                                              11]
+    assert rows[0][4:] == ["100%", "0%", "0%", "0%", "0%", "0%", "0% |"]  # before: all 18 right
+    assert rows[1][2] == "untrained" and [round(float(x.strip(" |%")) * 17 / 100)
+                                          for x in rows[1][4:]] == [1, 1, 1, 1, 1, 1, 11]
+    assert rows[2][2] == "its own" and rows[2][4:] == ["0%", "0%", "0%", "0%", "100%", "0%",
+                                                       "0% |"]  # the red box read as the red key
