@@ -391,6 +391,14 @@ MUTANTS = [
      "        series += list(PARAPHRASE_TRAINING[:config.paraphrase_tasks])\n", "",
      ["tests/test_serial.py::test_a_series_of_the_whole_language_learns_the_paraphrases_after_"
       "the_extended_tasks"]),
+    ("serial: the readings kept out of the missions' order", "goalgebra/experiments/serial.py",
+     'record["readings"].append(texts)', 'record["readings"].append(texts[::-1])',
+     ["tests/test_serial.py::test_one_task_learned_with_the_best_preset_reads_every_mission"]),
+    ("wrong readings: the last task's truth for its reading", "benchmarks/wrong_readings.py",
+     'last = texts[CONJUNCTIONS.index(record["order"][after - 1])] if after else None',
+     'last = record["order"][after - 1] if after else None',
+     ["tests/test_benchmarks.py::test_wrong_readings_sorts_each_untrained_mission_by_what_it_"
+      "got_right"]),
     ("seq2seq: missions read together all attend to the first", "goalgebra/translators/seq2seq.py",
      "hidden, mask = context.hidden[mission_of_row], context.mask[mission_of_row]",
      "hidden, mask = context.hidden[:1].expand(n_rows, -1, -1), "

@@ -36,7 +36,7 @@ def test_the_record_readers_run_on_a_reproduce_folder():
 
 
 def test_the_hand_made_mutants_still_apply():
-    assert "all 137 mutants apply" in script("mutate_by_hand.py", "--check")
+    assert "all 139 mutants apply" in script("mutate_by_hand.py", "--check")
 
 
 @pytest.mark.slow
@@ -115,15 +115,15 @@ def test_every_script_is_run_here():
 
 def test_wrong_readings_sorts_each_untrained_mission_by_what_it_got_right(tmp_path):
     """A hand-made record: task 1 (the red box) is read as the red key after it; of the 17
-    untrained missions the red ball is read right, the red key as the red box (one word: the
-    colour), the blue box as "pickup_blue" (colour alone), the blue ball as "pickup_ball" (type
+    untrained missions the red ball is read right, the red key as the grey key (one word: the
+    type), the blue box as "pickup_blue" (colour alone), the blue ball as "pickup_ball" (type
     alone), the blue key as the red key (as the last task), the green box invalidly and the
     other 11 as an expression no object satisfies (other)."""
     from goalgebra.core.algebra import CONJUNCTIONS
 
     after = ["pickup_box and pickup_key"] * 18
     after[:7] = ["pickup_red and pickup_key", "pickup_red and pickup_ball",
-                 "pickup_red and pickup_box", "pickup_blue", "pickup_ball and pickup_ball",
+                 "pickup_grey and pickup_key", "pickup_blue", "pickup_ball and pickup_ball",
                  "pickup_red and pickup_key", "and pickup_key"]
     assert CONJUNCTIONS[5] == "pickup_blue and pickup_key" and CONJUNCTIONS[6].startswith(
         "pickup_green")
