@@ -29,9 +29,8 @@ CLASSES = ("right", "as the last task", "colour alone", "type alone", "one word"
 def classify(text: str, truth: str, last: str | None) -> str:
     """``text``'s class as a reading of ``truth`` (a conjunction), ``last``: the reading of the
     task trained last."""
-    try:
-        goals = set(goal_indices(parse(text)))
-    except AlgebraError:
+    goals = _goal_set(text)
+    if goals is None:
         return "invalid"
     if goals == set(goal_indices(truth)):
         return "right"

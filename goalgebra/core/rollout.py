@@ -209,7 +209,13 @@ def seeded_room(seed: int, task: str | Expr | None, num_distractors: int, size: 
     if key in _kept:
         _kept.move_to_end(key)
         return _kept[key]
-    return _keep(key, drawn(draw_layout(MinigridDraws(seed), task, num_distractors, size), size))
+    return _keep(key, _drawn_alone(seed, task, num_distractors, size))
+
+
+def _drawn_alone(seed: int, task: str | Expr | None, num_distractors: int, size: int,
+                 state: np.ndarray | None = None) -> Drawn:
+    """The room of ``seed`` drawn on its own (``state``: its seed sequence's, if computed)."""
+    return drawn(draw_layout(MinigridDraws(seed, state), task, num_distractors, size), size)
 
 
 def forget_rooms() -> None:
@@ -325,11 +331,9 @@ def seeded_rooms(seeds: Sequence[int], tasks: Sequence[str | Expr | None], num_d
         if len(new) >= TOGETHER and size * size <= 64:
             rooms = _draw_together(seeds_of_new, [key[1] for key in new], num_distractors, size)
         else:  # one at a time, the seeds hashed together
-            rooms = [drawn(draw_layout(MinigridDraws(key[0], state), key[1], num_distractors,
-                                       size), size)
-                     for key, state in zip(new, _seed_states(np.array(seeds_of_new,
-                                                                      dtype=np.uint64)),
-                                           strict=True)]
+            states = _seed_states(np.array(seeds_of_new, dtype=np.uint64))
+            rooms = [_drawn_alone(seed, key[1], num_distractors, size, state)
+                     for seed, key, state in zip(seeds_of_new, new, states, strict=True)]
         for key, room in zip(new, rooms, strict=True):
             _keep(key, room)
     return [seeded_room(*key) for key in keys]
@@ -397,8 +401,7 @@ def _draw_together(seeds: list[int], tasks: list[str | Expr | None], num_distrac
     out = []
     for i in range(n):
         if draws.ran_out[i]:  # drawn alone, from the start
-            out.append(drawn(draw_layout(MinigridDraws(seeds[i]), tasks[i], num_distractors,
-                                         size), size))
+            out.append(_drawn_alone(seeds[i], tasks[i], num_distractors, size))
             continue
         layout = Layout(exprs[i], tuple(goals[i].tolist()), tuple(map(tuple, xy[i])),
                         tuple(agent_xy[i]), int(direction[i]))
