@@ -79,6 +79,10 @@ def main() -> None:
     parser.add_argument("--after", type=int, nargs="+", default=[0, 1, 2],
                         help="tasks trained before the reading")
     args = parser.parse_args()
+    for folder in args.folders:
+        if not os.path.isfile(os.path.join(folder, "trials.jsonl")):
+            parser.error(f"{folder} holds no trials.jsonl: name an arm's folder "
+                         "(e.g. runs/control/denoise-reinforce-logic)")
     print("| folder | after task | missions | trials | " + " | ".join(CLASSES) + " |")
     print("|---|---:|---|---:|" + "---:|" * len(CLASSES))
     for folder in args.folders:

@@ -137,3 +137,7 @@ def test_wrong_readings_sorts_each_untrained_mission_by_what_it_got_right(tmp_pa
                                           for x in rows[1][4:]] == [1, 1, 1, 1, 1, 1, 11]
     assert rows[2][2] == "its own" and rows[2][4:] == ["0%", "0%", "0%", "0%", "100%", "0%",
                                                        "0% |"]  # the red box read as the red key
+    refused = subprocess.run([sys.executable, "benchmarks/wrong_readings.py", str(tmp_path.parent)],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "holds no trials.jsonl" in refused.stderr
+    assert "Traceback" not in refused.stderr
