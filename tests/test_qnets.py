@@ -100,49 +100,6 @@ def test_values_of_the_goals_present_match_every_goals_and_so_do_the_actions():
                                greedy_actions(compose(expr, full), present)), task
 
 
-def dense_pass(net, obs: torch.Tensor, rows: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-    """The shared network as one matrix product over each row's whole input (the walls, the
-    objects and the goal's kind of the egocentric view, the goal's attributes), as it was first
-    written: the oracle of the first layer computed by parts."""
-    from goalgebra.values.qnets import GOAL_ATTRIBUTES, egocentric
-
-    wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
-    kind = kind[rows]
-    x = torch.cat([wall[rows].flatten(1), (kind >= 0).flatten(1),
-                   (kind == goals[:, None, None]).flatten(1), GOAL_ATTRIBUTES[goals].bool()],
-                  dim=1).float()
-    return net.body(x).view(len(rows), net.num_heads, -1)
-
-
-def test_forward_and_its_gradients_equal_the_dense_pass():
-    """forward (the first layer by parts: walls once per observation, objects and goal kinds
-    as sums of weights) gives the dense pass's values and the same gradient for every weight,
-    with each observation paired with every goal present (as relabelling does) at 1 and 4
-    distractors."""
-    from goalgebra.core.algebra import VALUE_FUNCTIONS
-    from goalgebra.core.rollout import RoomBatch
-    from goalgebra.values.qnets import SharedQNetwork
-
-    torch.manual_seed(2)
-    for distractors in (1, 4):
-        rooms = RoomBatch(30, num_distractors=distractors)
-        for i in range(30):
-            rooms.reset_room(i, seed=50 * distractors + i)
-        net = SharedQNetwork((2 * rooms.size - 3) ** 2, len(VALUE_FUNCTIONS), 48)
-        obs = torch.as_tensor(rooms.obs.copy())
-        rows, goals = torch.nonzero(torch.as_tensor(rooms.present), as_tuple=True)
-        assert len(rows) > len(obs)  # observations paired with several goals
-        grads = []
-        for dense in (False, True):
-            net.zero_grad()
-            q = dense_pass(net, obs, rows, goals) if dense else net(obs, rows, goals)
-            (q * torch.linspace(-1, 1, q.numel()).view_as(q)).sum().backward()
-            grads.append((q.detach(), [p.grad.clone() for p in net.parameters()]))
-        torch.testing.assert_close(grads[0][0], grads[1][0])
-        for mine, dense in zip(grads[0][1], grads[1][1], strict=True):
-            torch.testing.assert_close(mine, dense)
-
-
 def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_weights():
     """values_at (the first layer by parts: from a table of wall terms in rooms walled at their
     border, from the egocentric view otherwise) equals forward, the dense pass, for every goal
@@ -170,7 +127,7 @@ def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_wei
     for o in (obs, egocentric(obs), walled):
         rows, goals = torch.nonzero(torch.as_tensor(rooms.present), as_tuple=True)
         with torch.no_grad():
-            dense = dense_pass(net, o, rows, goals)[:, heads]
+            dense = net(o, rows, goals)[:, heads]
         torch.testing.assert_close(net.values_at(o, rows, goals, heads), dense)
     optimizer = adam(net.parameters(), lr=0.1)  # fused: weights change, versions do not
     for _ in range(2):
@@ -178,5 +135,5 @@ def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_wei
         net(obs, rows, goals).square().mean().backward()
         optimizer.step()
         with torch.no_grad():
-            dense = dense_pass(net, obs, rows, goals)[:, heads]
+            dense = net(obs, rows, goals)[:, heads]
         torch.testing.assert_close(net.values_at(obs, rows, goals, heads), dense)

@@ -15,7 +15,6 @@ from functools import lru_cache
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
 from torch import nn
 
@@ -81,8 +80,12 @@ class SharedQNetwork(nn.Module):
     def forward(self, obs, rows: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
         """obs ``[B, W, H, 3]`` (or its ``view``, computed once for several passes); rows,
         goals ``[R]``: each row's observation and goal. Returns ``[R, heads, actions]``."""
-        h = self._first_layer(obs if isinstance(obs, tuple) else egocentric(obs), rows, goals)
-        return self.body[1:](h).view(len(rows), self.num_heads, NUM_ACTIONS)
+        wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
+        kind = kind[rows]
+        x = torch.cat([wall[rows].flatten(1), (kind >= 0).flatten(1),
+                       (kind == goals[:, None, None]).flatten(1)], dim=1).float()
+        x = torch.cat([x, GOAL_ATTRIBUTES.to(x.device)[goals]], dim=1)
+        return self.body(x).view(len(rows), self.num_heads, NUM_ACTIONS)
 
     @torch.no_grad()
     def values_at(self, obs, rows: torch.Tensor, goals: torch.Tensor, heads: list[int]
@@ -92,36 +95,25 @@ class SharedQNetwork(nn.Module):
         wall term depends on the agent's cell and direction alone and is read from a table,
         and the object and goal-kind terms are sums over the few cells that hold an object;
         other rooms (or their ``view``) take the same sums over the egocentric view."""
-        last = self.body[-1]
+        first, last = self.body[0], self.body[-1]
         h = None if isinstance(obs, tuple) else self._first_layer_in_walled_rooms(obs, rows, goals)
         if h is None:
-            h = self._first_layer(obs if isinstance(obs, tuple) else egocentric(obs), rows, goals)
+            wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
+            cells = wall[0].numel()
+            w_wall, w_object, w_kind, w_goal = first.weight.split(
+                [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
+            kind = kind.flatten(1)
+            room = torch.addmm(first.bias, wall.flatten(1).float(), w_wall.T)
+            r, c = torch.nonzero(kind >= 0, as_tuple=True)
+            room.index_add_(0, r, w_object.T[c])
+            h = room[rows] + (GOAL_ATTRIBUTES.to(room.device) @ w_goal.T)[goals]
+            r, c = torch.nonzero(kind[rows] == goals[:, None], as_tuple=True)
+            h.index_add_(0, r, w_kind.T[c])
         h = self.body[1:-1](h)
         hidden = last.weight.shape[1]
         weight = last.weight.view(self.num_heads, NUM_ACTIONS, hidden)[heads].flatten(0, 1)
         bias = last.bias.view(self.num_heads, NUM_ACTIONS)[heads].flatten()
         return torch.addmm(bias, h, weight.T).view(len(rows), len(heads), NUM_ACTIONS)
-
-    def _first_layer(self, view: tuple[torch.Tensor, torch.Tensor], rows: torch.Tensor,
-                     goals: torch.Tensor) -> torch.Tensor:
-        """The first layer's pre-activations ``[R, hidden]`` by parts, with gradients: the
-        walls once per observation (not once per goal relabelling pairs it with: 2-5), the
-        object and goal-kind terms as sums of the weights of the few cells that hold one (their
-        inputs are one-hot and sparse), the goal's term by goal. The same function as one
-        matrix product over the concatenated inputs, at ~40% fewer multiply-adds."""
-        wall, kind = view
-        first = self.body[0]
-        cells = wall[0].numel()
-        w_wall, w_object, w_kind, w_goal = first.weight.split(
-            [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
-        kind = kind.flatten(1)
-        room = F.linear(wall.flatten(1).float(), w_wall)
-        r, c = torch.nonzero(kind >= 0, as_tuple=True)
-        room = room.index_add(0, r, w_object.T.contiguous().index_select(0, c))
-        goal = F.linear(GOAL_ATTRIBUTES.to(room.device), w_goal, first.bias)
-        h = room.index_select(0, rows) + goal.index_select(0, goals)
-        r, c = torch.nonzero(kind.index_select(0, rows) == goals[:, None], as_tuple=True)
-        return h.index_add(0, r, w_kind.T.contiguous().index_select(0, c))
 
     def _first_layer_in_walled_rooms(self, obs: torch.Tensor, rows: torch.Tensor,
                                      goals: torch.Tensor) -> torch.Tensor | None:
