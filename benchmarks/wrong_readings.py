@@ -2,7 +2,8 @@
 sorted by what its greedy expression got right, and the mission of task k itself, just solved
 (from the ``readings`` a trial's record keeps).
 
-    .venv/bin/python benchmarks/wrong_readings.py runs/control/denoise-reinforce-logic [--after 1]
+    .venv/bin/python benchmarks/wrong_readings.py runs/control/denoise-reinforce-logic \
+        [--after 1] [--trained]
 
 Classes, first match: ``right`` (the goal set is the mission's); ``as the last task`` (the
 expression the task trained last is read as now: every mission read as that one); ``colour
@@ -10,7 +11,8 @@ alone`` / ``type alone`` (the mission's colour or type and nothing else, which t
 rollouts can pass: another object of that colour or type is rare in the room); ``one word``
 (one kind of object, of the mission's colour or type but not both); ``invalid``; ``other``. The
 split tells a model that copies words of the mission from one that maps every mission to what
-it was last rewarded for.
+it was last rewarded for. ``--trained``: only the trials whose task k took steps (one read at
+step 0 trained nothing, so its readings after it are the ones before it).
 """
 
 from __future__ import annotations
@@ -78,6 +80,8 @@ def main() -> None:
     parser.add_argument("folders", nargs="+", help="serial or control arm folders")
     parser.add_argument("--after", type=int, nargs="+", default=[0, 1, 2],
                         help="tasks trained before the reading")
+    parser.add_argument("--trained", action="store_true",
+                        help="only trials whose task k took steps (was trained on)")
     args = parser.parse_args()
     for folder in args.folders:
         if not os.path.isfile(os.path.join(folder, "trials.jsonl")):
@@ -89,12 +93,14 @@ def main() -> None:
         with open(os.path.join(folder, "trials.jsonl")) as f:
             records = [json.loads(line) for line in f if line.strip()]
         for after in args.after:
+            kept = [r for r in records if not (args.trained and after and
+                                               r["steps"][after - 1] == 0)]
             for own in (False, True):
-                c = counts(records, after, own)
+                c = counts(kept, after, own)
                 total = sum(c.values())
                 if not total:
                     continue
-                trials = sum(len(r.get("readings", [])) > after for r in records)
+                trials = sum(len(r.get("readings", [])) > after for r in kept)
                 print(f"| {os.path.basename(folder.rstrip('/'))} | {after} | "
                       f"{'its own' if own else 'untrained'} | {trials} | "
                       + " | ".join(f"{c[k] / total:.0%}" for k in CLASSES) + " |")

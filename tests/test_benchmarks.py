@@ -127,7 +127,7 @@ def test_wrong_readings_sorts_each_untrained_mission_by_what_it_got_right(tmp_pa
                  "pickup_red and pickup_key", "and pickup_key"]
     assert CONJUNCTIONS[5] == "pickup_blue and pickup_key" and CONJUNCTIONS[6].startswith(
         "pickup_green")
-    record = {"order": [CONJUNCTIONS[0], CONJUNCTIONS[8]],
+    record = {"order": [CONJUNCTIONS[0], CONJUNCTIONS[8]], "steps": [30, 0],
               "readings": [list(CONJUNCTIONS), after]}
     (tmp_path / "trials.jsonl").write_text(json.dumps(record) + "\n")
     out = script("wrong_readings.py", str(tmp_path), "--after", "0", "1")
@@ -137,6 +137,15 @@ def test_wrong_readings_sorts_each_untrained_mission_by_what_it_got_right(tmp_pa
                                           for x in rows[1][4:]] == [1, 1, 1, 1, 1, 1, 11]
     assert rows[2][2] == "its own" and rows[2][4:] == ["0%", "0%", "0%", "0%", "100%", "0%",
                                                        "0% |"]  # the red box read as the red key
+    # a trial whose task 1 was read at step 0 (trained nothing): left out by --trained
+    untrained = {**record, "steps": [0, 10], "readings": [list(CONJUNCTIONS)] * 2}
+    (tmp_path / "trials.jsonl").write_text(json.dumps(record) + "\n" + json.dumps(untrained)
+                                           + "\n")
+    both = script("wrong_readings.py", str(tmp_path), "--after", "1")
+    assert " | untrained | 2 | " in both and " | untrained | 1 | " not in both
+    trained = script("wrong_readings.py", str(tmp_path), "--after", "1", "--trained")
+    assert [line.split(" | ") for line in trained.splitlines()
+            if line.startswith(f"| {tmp_path.name}")] == rows[1:]
     refused = subprocess.run([sys.executable, "benchmarks/wrong_readings.py", str(tmp_path.parent)],
                              cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and "holds no trials.jsonl" in refused.stderr
