@@ -150,3 +150,23 @@ def test_wrong_readings_sorts_each_untrained_mission_by_what_it_got_right(tmp_pa
                              cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and "holds no trials.jsonl" in refused.stderr
     assert "Traceback" not in refused.stderr
+
+
+def test_the_task2_ceiling_keeps_the_trials_whose_task1_trained_nothing(tmp_path):
+    """Hand computation: task 1 steps 100, 0, 100, 0 (mean 50); task 2 steps 0, 100, 100, 0
+    (mean 50): the paper's number 0%; the ceiling sets the trained trials' task 2 to 0, leaving
+    100 / 4 = 25 against 50: 50%; within the two trials whose task 1 took steps, 100 of 200:
+    50%."""
+    steps = [[100, 0, 0], [0, 100, 0], [100, 100, 0], [0, 0, 0]]
+    (tmp_path / "trials.jsonl").write_text(
+        "".join(json.dumps({"trial": k, "steps": s}) + "\n" for k, s in enumerate(steps)))
+    out = script("task2_ceiling.py", str(tmp_path))
+    assert out.splitlines()[-1].endswith("| 4 | 2 | 100, 0 | 0% | 50% | 50% |")
+    refused = subprocess.run([sys.executable, "benchmarks/task2_ceiling.py", str(tmp_path.parent)],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 1 and "holds no finished trial" in refused.stderr
+    assert refused.stdout == "" and "Traceback" not in refused.stderr
+    (tmp_path / "trials.jsonl").write_text('{"steps": [1, 2]}\n')  # no trial index
+    corrupt = subprocess.run([sys.executable, "benchmarks/task2_ceiling.py", str(tmp_path)],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert corrupt.returncode == 1 and "not a trial" in corrupt.stderr

@@ -37,8 +37,9 @@ def test_the_presets_hold_the_documented_settings():
     assert control.translator.pretraining == os.path.join("out", "pretrained", "denoise")
     assert control.translator.dropout and control.finetune.frozen == "none"
     assert (control.finetune.on_equal, control.finetune.wording) == ("push", "babyai")
-    assert (control.finetune.lr, control.finetune.update) == (1e-5, "default")
-    assert paper.pretrain_steps == 300
+    # the setting measured best on the paper's protocol: lr 3e-6 from 500 denoising steps
+    assert (control.finetune.lr, control.finetune.update) == (3e-6, "default")
+    assert paper.pretrain_steps == 500
     random = by_name["control-random-logic-d4"].config
     assert random.translator.init == "random" and not random.translator.pretraining
     assert random.finetune.num_distractors == 4 and random.trials == 10

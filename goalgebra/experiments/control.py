@@ -59,7 +59,9 @@ class ControlConfig:
     max_steps: int = setting(300, "steps a task at most", minimum=1)
     num_distractors: int = setting(1, "distractors in each room", minimum=0, flag="distractors")
     # 1e-5, not the paper's 1e-4: at 1e-4 fine-tuning the whole model collapsed the
-    # denoise-pretrained reading to one output in 10-30 steps (benchmarks/RESULTS.md)
+    # denoise-pretrained reading to one output in 10-30 steps; 1e-5 and not 3e-6 on this
+    # default protocol (checks every 10): 3e-6 keeps the copying only where the paper's
+    # protocol trains 100 steps a check (benchmarks/RESULTS.md)
     lr: float = setting(1e-5, "AdamW learning rate (the paper's: 1e-4)", above=0)
     well_formed: bool = setting(True, "decode only prefixes of well-formed expressions; "
                                       "--no-well-formed: freely, as the paper (invalid: -1)")
