@@ -37,8 +37,10 @@ def test_the_presets_hold_the_documented_settings():
     assert control.translator.pretraining == os.path.join("out", "pretrained", "denoise")
     assert control.translator.dropout and control.finetune.frozen == "none"
     assert (control.finetune.on_equal, control.finetune.wording) == ("push", "babyai")
-    # the setting measured best on the paper's protocol: lr 3e-6 from 500 denoising steps
+    # the setting measured best on the paper's protocol: lr 3e-6 from 500 denoising steps,
+    # decoding free as the paper's
     assert (control.finetune.lr, control.finetune.update) == (3e-6, "default")
+    assert not control.translator.well_formed and quick.control_well_formed
     assert paper.pretrain_steps == 500
     random = by_name["control-random-logic-d4"].config
     assert random.translator.init == "random" and not random.translator.pretraining

@@ -85,6 +85,12 @@ class ReproduceConfig:
     # protocol trains past a solved task (at 1e-5: 22% of untrained missions read right after
     # task 1, at 3e-6: 85%; benchmarks/RESULTS.md, "The faithful control")
     control_lr: float = setting(1e-5, "the control's AdamW learning rate", above=0)
+    # paper: free, the paper's decoding: the denoised model then reads no mission before
+    # fine-tuning (every reading invalid), so no task 1 is free and task 2 can show the
+    # transfer (82% fewer steps, well-formed 0%; RESULTS); quick's free decoding is unmeasured
+    control_well_formed: bool = setting(True, "the control decodes only well-formed "
+                                              "expressions; --no-control-well-formed: freely, "
+                                              "as the paper (invalid: -1)")
     pretrain_sentences: int = setting(50_000, "the control's pretraining: corpus sentences at "
                                               "most", minimum=1)
     values: str = setting("learned", "env feedback on learned value functions (as the paper) "
@@ -113,11 +119,12 @@ class ReproduceConfig:
 
 
 # paper: 500 pretraining steps, after which ~10 RL steps on one mission leave 98% of the 17
-# others read right (300 steps: 26%; benchmarks/RESULTS.md, "The faithful control")
+# others read right (300 steps: 26%; benchmarks/RESULTS.md, "The faithful control"); lr 3e-6
+# and free decoding, measured best on the paper's protocol
 PRESETS: dict[str, ReproduceConfig] = {
     "quick": ReproduceConfig(),
     "paper": ReproduceConfig(preset="paper", trials=10, control_trials=10, pretrain_steps=500,
-                             control_lr=3e-6,
+                             control_lr=3e-6, control_well_formed=False,
                              distractors=(1, 4), control_feedbacks=("logic", "env"),
                              control_tasks=18, control_max_steps=300,
                              control_check_every=100, difficulty_tasks=18, difficulty_trials=10,
@@ -149,10 +156,12 @@ def pretraining_folder(out: str) -> str:
 def control_config(config: ReproduceConfig, init: str, feedback: str, distractors: int,
                    out: str) -> SerialConfig:
     """The paper-faithful control of one cell (``control.arm``: the whole encoder-decoder
-    fine-tuned with REINFORCE at ``config.control_lr``, dropout, BabyAI's wording; pretrained:
-    from ``pretraining_folder(out)``), on this preset's protocol."""
+    fine-tuned with REINFORCE at ``config.control_lr``, dropout, BabyAI's wording, decoding
+    well-formed or free by ``config.control_well_formed``; pretrained: from
+    ``pretraining_folder(out)``), on this preset's protocol."""
     study = ControlConfig(tasks=config.control_tasks, trials=max(config.control_trials, 1),
                           check_every=config.control_check_every, lr=config.control_lr,
+                          well_formed=config.control_well_formed,
                           max_steps=config.control_max_steps, num_distractors=distractors,
                           pretrained=os.path.dirname(pretraining_folder(out)), seed=config.seed)
     pretraining = CONTROL_PRETRAINING if init == "pretrained" else "random"
