@@ -87,7 +87,8 @@ class ReproduceConfig:
     control_lr: float = setting(1e-5, "the control's AdamW learning rate", above=0)
     # paper: free, the paper's decoding: the denoised model then reads no mission before
     # fine-tuning (every reading invalid), so no task 1 is free and task 2 can show the
-    # transfer (82% fewer steps, well-formed 0%; RESULTS); quick's free decoding is unmeasured
+    # transfer (82% fewer steps, well-formed 0%; RESULTS); quick: well-formed (free decoding
+    # from its 40-step checkpoint hit the cap on every task)
     control_well_formed: bool = setting(True, "the control decodes only well-formed "
                                               "expressions; --no-control-well-formed: freely, "
                                               "as the paper (invalid: -1)")
