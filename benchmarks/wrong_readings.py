@@ -3,7 +3,7 @@ sorted by what its greedy expression got right, and the mission of task k itself
 (from the ``readings`` a trial's record keeps).
 
     .venv/bin/python benchmarks/wrong_readings.py runs/control/denoise-reinforce-logic \
-        [--after 1] [--trained]
+        [--after 1] [--trained] [--solved] [--pooled]
 
 Classes, first match: ``right`` (the goal set is the mission's); ``as the last task`` (the
 expression the task trained last is read as now: every mission read as that one); ``colour
@@ -12,7 +12,9 @@ rollouts can pass: another object of that colour or type is rare in the room); `
 (one kind of object, of the mission's colour or type but not both); ``invalid``; ``other``. The
 split tells a model that copies words of the mission from one that maps every mission to what
 it was last rewarded for. ``--trained``: only the trials whose task k took steps (one read at
-step 0 trained nothing, so its readings after it are the ones before it).
+step 0 trained nothing, so its readings after it are the ones before it). ``--solved``: a task's
+own reading only where the task was solved; ``--pooled``: one row of each kind over every
+``--after`` given (e.g. ``--after $(seq 1 18) --solved --pooled``: how every solved task was read).
 """
 
 from __future__ import annotations
@@ -57,12 +59,15 @@ def _goal_set(text: str) -> set[int] | None:
         return None
 
 
-def counts(records: list[dict], after: int, own: bool = False) -> collections.Counter:
+def counts(records: list[dict], after: int, own: bool = False, solved: bool = False
+           ) -> collections.Counter:
     """Classes of the untrained missions' readings after task ``after`` (0: before any), or
-    (``own``) of the mission of task ``after`` itself, just solved."""
+    (``own``) of the mission of task ``after`` itself (``solved``: only where it was solved)."""
     out: collections.Counter = collections.Counter()
     for record in records:
         if len(record.get("readings", [])) <= after or (own and not after):
+            continue
+        if own and solved and not record["solved"][after - 1]:
             continue
         trained = set(record["order"][:after])
         texts = record["readings"][after]
@@ -82,6 +87,10 @@ def main() -> None:
                         help="tasks trained before the reading")
     parser.add_argument("--trained", action="store_true",
                         help="only trials whose task k took steps (was trained on)")
+    parser.add_argument("--solved", action="store_true",
+                        help="a task's own reading only where the task was solved")
+    parser.add_argument("--pooled", action="store_true",
+                        help="one row of each kind over all the --after values")
     args = parser.parse_args()
     for folder in args.folders:
         if not os.path.isfile(os.path.join(folder, "trials.jsonl")):
@@ -92,18 +101,23 @@ def main() -> None:
     for folder in args.folders:
         with open(os.path.join(folder, "trials.jsonl")) as f:
             records = [json.loads(line) for line in f if line.strip()]
-        for after in args.after:
-            kept = [r for r in records if not (args.trained and after and
-                                               r["steps"][after - 1] == 0)]
+        groups = [args.after] if args.pooled else [[after] for after in args.after]
+        for afters in groups:
             for own in (False, True):
-                c = counts(kept, after, own)
+                c: collections.Counter = collections.Counter()
+                trials = 0  # the most trials any one of these readings had
+                for after in afters:
+                    kept = [r for r in records if not (args.trained and after and
+                                                       r["steps"][after - 1] == 0)]
+                    c += counts(kept, after, own, args.solved)
+                    trials = max(trials, sum(len(r.get("readings", [])) > after for r in kept))
                 total = sum(c.values())
                 if not total:
                     continue
-                trials = sum(len(r.get("readings", [])) > after for r in kept)
-                print(f"| {os.path.basename(folder.rstrip('/'))} | {after} | "
-                      f"{'its own' if own else 'untrained'} | {trials} | "
-                      + " | ".join(f"{c[k] / total:.0%}" for k in CLASSES) + " |")
+                label = f"{min(afters)}-{max(afters)}" if len(afters) > 1 else afters[0]
+                shares = " | ".join(f"{c[k] / total:.0%}" for k in CLASSES)
+                print(f"| {os.path.basename(folder.rstrip('/'))} | {label} | "
+                      f"{'its own' if own else 'untrained'} | {trials} | {shares} |")
 
 
 if __name__ == "__main__":

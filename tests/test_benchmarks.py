@@ -152,6 +152,29 @@ def test_wrong_readings_sorts_each_untrained_mission_by_what_it_got_right(tmp_pa
     assert "Traceback" not in refused.stderr
 
 
+def test_wrong_readings_pools_the_solved_tasks_own_readings(tmp_path):
+    """Two tasks: task 1 (the red box) solved and read as "pickup_red" after it (colour
+    alone), task 2 (the red ball) unsolved and read right. --solved keeps task 1's reading
+    only; --pooled over tasks 1-2 without --solved counts both: half right, half colour alone."""
+    from goalgebra.core.algebra import CONJUNCTIONS
+
+    after1, after2 = list(CONJUNCTIONS), list(CONJUNCTIONS)
+    after1[0] = "pickup_red"
+    assert list(CONJUNCTIONS[:2]) == ["pickup_red and pickup_box", "pickup_red and pickup_ball"]
+    record = {"order": list(CONJUNCTIONS[:2]), "steps": [100, 300], "solved": [True, False],
+              "readings": [list(CONJUNCTIONS), after1, after2]}
+    (tmp_path / "trials.jsonl").write_text(json.dumps(record) + "\n")
+
+    def own_row(*flags: str) -> list[str]:
+        out = script("wrong_readings.py", str(tmp_path), "--after", "1", "2", "--pooled", *flags)
+        rows = [line.split(" | ") for line in out.splitlines() if " | its own | " in line]
+        assert len(rows) == 1 and rows[0][1] == "1-2"
+        return rows[0][4:7]  # right, as the last task, colour alone
+
+    assert own_row("--solved") == ["0%", "0%", "100%"]
+    assert own_row() == ["50%", "0%", "50%"]
+
+
 def test_the_task2_ceiling_keeps_the_trials_whose_task1_trained_nothing(tmp_path):
     """Hand computation: task 1 steps 100, 0, 100, 0 (mean 50); task 2 steps 0, 100, 100, 0
     (mean 50): the paper's number 0%; the ceiling sets the trained trials' task 2 to 0, leaving
