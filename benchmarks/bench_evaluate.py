@@ -11,6 +11,11 @@ older revision reads a copy of the run folder whose configs lack the settings ad
 (``ADDED_SINCE``); its weights are the same file. Every case runs in its own process on one
 core, the cases alternating within each repeat, each over new rooms (seeds differ by repeat);
 prints env steps per second (median), the success and the ratios against the first revision.
+
+With ``--reward``, each case times a 50-rollout env reward instead (``feedback.env_reward`` of
+the true reading of "pick up the red ball", learned values, a batch of 50 rooms, each reward
+over new rooms, as a control step with env feedback scores a reading alone): ms a reward
+(median of the repeats, each the mean of ``--rewards`` rewards) and its mean.
 """
 
 from __future__ import annotations
@@ -31,7 +36,10 @@ ROOT = os.path.dirname(HERE)
 ADDED_SINCE = ("extra_distractors", "action_gap", "mask_noops")  # settings 79ed854 lacks
 
 
-def child(run: str, episodes: int, rooms: int, seed: int) -> None:
+TRUTH = "pickup_red and pickup_ball"
+
+
+def child(run: str, episodes: int, rooms: int, seed: int, rewards: int = 0) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -48,6 +56,18 @@ def child(run: str, episodes: int, rooms: int, seed: int) -> None:
 
         from goalgebra.values import ComposedPolicy
     values = values_of(run)
+    if rewards:
+        from goalgebra.core.rollout import RoomBatch
+        from goalgebra.translators.feedback import env_reward
+
+        rooms = RoomBatch(50)
+        env_reward(TRUTH, TRUTH, values, rooms, 50, seed=10**7 + seed)  # warm: tables, caches
+        start = time.perf_counter()
+        scores = [env_reward(TRUTH, TRUTH, values, rooms, 50, seed=seed * rewards + i)
+                  for i in range(rewards)]
+        ms = (time.perf_counter() - start) / rewards * 1000
+        print(json.dumps({"ms": ms, "reward": sum(scores) / rewards}))
+        return
     start = time.perf_counter()
     report = evaluate(lambda task: ComposedPolicy(values, task), CONJUNCTIONS, episodes,
                       seed=seed, num_envs=rooms)
@@ -78,9 +98,10 @@ def old_run_folder(run: str, scratch: str) -> str:
     return copy
 
 
-def timed(tree: str, run: str, episodes: int, rooms: int, seed: int) -> dict:
+def timed(tree: str, run: str, episodes: int, rooms: int, seed: int, rewards: int) -> dict:
     command = [sys.executable, os.path.join(HERE, "bench_evaluate.py"), "--child", "--run", run,
-               "--episodes", str(episodes), "--rooms", str(rooms), "--seed", str(seed)]
+               "--episodes", str(episodes), "--rooms", str(rooms), "--seed", str(seed),
+               *(["--reward", "--rewards", str(rewards)] if rewards else [])]
     env = {**os.environ, "PYTHONPATH": tree, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
     out = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -97,11 +118,16 @@ def main() -> None:
     parser.add_argument("--rooms", type=int, nargs="+", default=[128, 512, 1024],
                         help="this tree's batch sizes")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--reward", action="store_true",
+                        help="time a 50-rollout env reward instead of evaluate")
+    parser.add_argument("--rewards", type=int, default=20, help="rewards a repeat (--reward)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    rewards = args.rewards if args.reward else 0
     if args.child:
-        return child(args.run, args.episodes, args.rooms[0], args.seed)
-    cases = {f"this tree, {n} rooms, tasks together": (ROOT, args.run, n) for n in args.rooms}
+        return child(args.run, args.episodes, args.rooms[0], args.seed, rewards)
+    cases = {"this tree, a 50-rollout env reward": (ROOT, args.run, 50)} if rewards else \
+        {f"this tree, {n} rooms, tasks together": (ROOT, args.run, n) for n in args.rooms}
     with tempfile.TemporaryDirectory() as scratch:
         trees = []
         for k, spec in enumerate(args.compare):
@@ -109,18 +135,20 @@ def main() -> None:
             trees.append(os.path.join(scratch, f"old-{k}"))
             subprocess.run(["git", "-C", ROOT, "worktree", "add", "--detach", trees[-1], rev],
                            check=True, capture_output=True)
-            cases[f"{rev}, {rooms or 32} rooms"] = (trees[-1], old_run_folder(args.run, scratch),
-                                                    int(rooms or 32))
+            name = f"{rev}, a 50-rollout env reward" if rewards else f"{rev}, {rooms or 32} rooms"
+            cases[name] = (trees[-1], old_run_folder(args.run, scratch), int(rooms or 32))
         try:
             results: dict[str, list[dict]] = {name: [] for name in cases}
             for repeat in range(args.repeats):
                 for name, (tree, run, rooms) in cases.items():
                     results[name].append(timed(tree, run, args.episodes, rooms,
-                                               args.seed + repeat))
+                                               args.seed + repeat, rewards))
         finally:
             for tree in trees:
                 subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", tree],
                                capture_output=True)
+    if rewards:
+        return print_rewards(results, args.repeats)
     print(f"| case | env steps/s, median of {args.repeats} | min | max | success |")
     print("|---|---:|---:|---:|---:|")
     medians = {}
@@ -134,6 +162,20 @@ def main() -> None:
         first = next(name for name in cases if not name.startswith("this tree"))
         for name, rate in medians.items():
             print(f"{name} / {first}: {rate / medians[first]:.2f}x")
+
+
+def print_rewards(results: dict[str, list[dict]], repeats: int) -> None:
+    print(f"| case | ms a reward, median of {repeats} | min | max | mean reward |")
+    print("|---|---:|---:|---:|---:|")
+    medians = {}
+    for name, runs in results.items():
+        ms = [r["ms"] for r in runs]
+        medians[name] = statistics.median(ms)
+        reward = statistics.mean(r["reward"] for r in runs)
+        print(f"| {name} | {medians[name]:.2f} | {min(ms):.2f} | {max(ms):.2f} | {reward:.4f} |")
+    first, *older = medians
+    for name in older:
+        print(f"{first} against {name}: {medians[name] / medians[first]:.2f}x faster")
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ def test_the_record_readers_run_on_a_reproduce_folder():
 
 
 def test_the_hand_made_mutants_still_apply():
-    assert "all 139 mutants apply" in script("mutate_by_hand.py", "--check")
+    assert "all 142 mutants apply" in script("mutate_by_hand.py", "--check")
 
 
 @pytest.mark.slow
@@ -46,6 +46,8 @@ def test_the_speed_benchmarks_run(tiny_values, tmp_path):
     assert "| this tree, 8 rooms, tasks together |" in script(
         "bench_evaluate.py", "--run", tiny_values, "--episodes", "2", "--repeats", "1",
         "--rooms", "8")
+    assert "| this tree, a 50-rollout env reward |" in script(
+        "bench_evaluate.py", "--run", tiny_values, "--reward", "--rewards", "2", "--repeats", "1")
     assert "fused" in script("bench_baseline.py", "--max-steps", "1100", "--repeats", "1")
     assert '"same_readings": true' in script("bench_readings.py", "--repeats", "1", "--limit",
                                              "4")

@@ -137,3 +137,18 @@ def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_wei
         with torch.no_grad():
             dense = net(obs, rows, goals)[:, heads]
         torch.testing.assert_close(net.values_at(obs, rows, goals, heads), dense)
+    net.requires_grad_(False)  # frozen, as values_of loads a run: changed only in place
+    for change in (lambda w: w.mul_(0.5), lambda w: w.copy_(torch.randn_like(w))):
+        with torch.no_grad():
+            change(net.body[0].weight)
+            change(net.body[0].bias)
+            dense = net(obs, rows, goals)[:, heads]
+        torch.testing.assert_close(net.values_at(obs, rows, goals, heads), dense)
+    replaced = net.body[0].weight
+    net.body[0].weight = torch.nn.Parameter(torch.randn_like(replaced), requires_grad=False)
+    with torch.no_grad():
+        while net.body[0].weight._version < replaced._version:  # the same counter as the old
+            net.body[0].weight.add_(0)
+        dense = net(obs, rows, goals)[:, heads]
+    assert net.body[0].weight._version == replaced._version
+    torch.testing.assert_close(net.values_at(obs, rows, goals, heads), dense)

@@ -77,6 +77,7 @@ class SealedBox(Box):
 
 OBJECT_CLASSES = {"box": SealedBox, "ball": Ball, "key": Key}
 OBJECT_CODES = [OBJECT_TO_IDX[kind] for kind in OBJECT_CLASSES]
+IS_OBJECT_CODE = np.isin(np.arange(256), OBJECT_CODES)  # by cell code: a lookup, not np.isin
 
 
 @lru_cache(maxsize=16)
@@ -119,7 +120,7 @@ def noop_actions(obs: np.ndarray) -> np.ndarray:
     noops = np.ones((b, NUM_ACTIONS), dtype=bool)
     noops[:, [LEFT, RIGHT]] = False
     noops[:, FORWARD] = ahead != OBJECT_TO_IDX["empty"]
-    noops[:, PICKUP] = ~np.isin(ahead, OBJECT_CODES)
+    noops[:, PICKUP] = ~IS_OBJECT_CODE[ahead]
     return noops
 
 

@@ -51,6 +51,8 @@ def values_of(spec: str):
     if spec == "exact":
         return ExactValues()
     run = load_run(spec)
+    for learner in run.learners:  # for acting only: values_at keeps its tables (qnets)
+        learner.net.requires_grad_(False)
     return LearnedValues(run.learners, run.config.device)
 
 

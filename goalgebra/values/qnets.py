@@ -95,7 +95,7 @@ class SharedQNetwork(nn.Module):
         wall term depends on the agent's cell and direction alone and is read from a table,
         and the object and goal-kind terms are sums over the few cells that hold an object;
         other rooms (or their ``view``) take the same sums over the egocentric view."""
-        first, last = self.body[0], self.body[-1]
+        first, *middle, last = self.body  # unpacked: a slice of a Sequential builds a new one
         h = None if isinstance(obs, tuple) else self._first_layer_in_walled_rooms(obs, rows, goals)
         if h is None:
             wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
@@ -109,7 +109,8 @@ class SharedQNetwork(nn.Module):
             h = room[rows] + (GOAL_ATTRIBUTES.to(room.device) @ w_goal.T)[goals]
             r, c = torch.nonzero(kind[rows] == goals[:, None], as_tuple=True)
             h.index_add_(0, r, w_kind.T[c])
-        h = self.body[1:-1](h)
+        for layer in middle:
+            h = layer(h)
         hidden = last.weight.shape[1]
         weight = last.weight.view(self.num_heads, NUM_ACTIONS, hidden)[heads].flatten(0, 1)
         bias = last.bias.view(self.num_heads, NUM_ACTIONS)[heads].flatten()
@@ -145,21 +146,32 @@ class SharedQNetwork(nn.Module):
     def _acting_tables(self, w: int, h: int) -> tuple[torch.Tensor, ...]:
         """The first layer split for ``values_at``: bias plus wall term for each agent state of
         a border-walled w x h room, the object and goal-kind weights by view cell (rows), the
-        goal term by goal. Kept while the weights equal those they were made from (compared
-        whole: a fused optimizer step changes weights without moving their version counter)."""
+        goal term by goal. Kept while the weights equal those they were made from: compared
+        whole while they learn (a fused optimizer step changes weights without moving their
+        version counter); frozen ones (``requires_grad`` off, as ``values_of`` loads them)
+        change only in place, which moves the counter: the parameters and their counters are
+        compared (0.06 ms less a call at 50 rooms)."""
         first = self.body[0]
         weight, bias = first.weight.detach(), first.bias.detach()
+        frozen = not (first.weight.requires_grad or first.bias.requires_grad)
+        # the parameters held, so that their storage is not reused while the tables live
+        mark = (first.weight, first.bias, first.weight._version, first.bias._version)
         held = self._tables
-        if held[0] != (w, h) or not (torch.equal(held[1], weight) and torch.equal(held[2], bias)):
-            cells = (2 * w - 3) ** 2
-            w_wall, w_object, w_kind, w_goal = weight.split(
-                [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
-            walls = torch.cat([_border(w, h), torch.tensor([True])])[_view_cells(w, h)]
-            wall_term = torch.addmm(bias, walls.float().to(w_wall.device), w_wall.T)
-            self._tables = ((w, h), weight.clone(), bias.clone(), wall_term,
-                            w_object.T.contiguous(), w_kind.T.contiguous(),
-                            GOAL_ATTRIBUTES.to(w_goal.device) @ w_goal.T)
-        return self._tables[3:]
+        if held[0] == (w, h):
+            old = held[-1]
+            if frozen and old[0] is mark[0] and old[1] is mark[1] and old[2:] == mark[2:]:
+                return held[3:7]
+            if not frozen and torch.equal(held[1], weight) and torch.equal(held[2], bias):
+                return held[3:7]
+        cells = (2 * w - 3) ** 2
+        w_wall, w_object, w_kind, w_goal = weight.split(
+            [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
+        walls = torch.cat([_border(w, h), torch.tensor([True])])[_view_cells(w, h)]
+        wall_term = torch.addmm(bias, walls.float().to(w_wall.device), w_wall.T)
+        self._tables = ((w, h), weight.clone(), bias.clone(), wall_term,
+                        w_object.T.contiguous(), w_kind.T.contiguous(),
+                        GOAL_ATTRIBUTES.to(w_goal.device) @ w_goal.T, mark)
+        return self._tables[3:7]
 
 
 @lru_cache(maxsize=8)
