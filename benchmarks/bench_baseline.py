@@ -8,6 +8,10 @@ Each repeat starts a fresh learner from the same seed on the same task; the rows
 medians over repeats of wall seconds for the task, milliseconds per gradient update (the
 whole task's time over its updates, so checks and acting are included), and the task's
 outcome (steps, updates), which both kernels must reach alike.
+
+Then reading every mission zero-shot as a trial does after each task (``read_all``'s missions,
+``--read-episodes`` episodes each, a fresh learner): all of them in one batch
+(``Learner.successes``) against one mission at a time, alternated, with the rates of both.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import time
 import numpy as np
 import torch
 
-from goalgebra.core.algebra import CONJUNCTIONS
+from goalgebra.core.algebra import CONJUNCTIONS, reading_sets
 from goalgebra.core.env import PickUpObjEnv
 from goalgebra.core.rollout import ROOMS, RoomBatch
 from goalgebra.experiments.baseline import BaselineConfig, Learner, learn_task
@@ -46,6 +50,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3,
                         help="alternated repeats of each kernel")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (a worker's)")
+    parser.add_argument("--read-episodes", type=int, default=BaselineConfig().read_episodes,
+                        help="episodes a mission when reading them all")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     config = BaselineConfig(max_steps=args.max_steps)
@@ -65,6 +71,35 @@ def main() -> None:
     ratio = statistics.median(f / g for f, g in zip(times["foreach"], times["fused"],
                                                     strict=True))
     print(f"\nforeach / fused wall time (median of per-repeat ratios): {ratio:.2f}")
+    reading(config, args.read_episodes, args.repeats)
+
+
+def reading(config: BaselineConfig, episodes: int, repeats: int) -> None:
+    """Every reading mission on its truth: in one batch, and one mission at a time."""
+    torch.manual_seed(0)
+    learner = Learner(config, PickUpObjEnv().observation_space.shape)
+    missions = [m for ms, _ in reading_sets().values() for m in ms]
+    truths = [t for _, ts in reading_sets().values() for t in ts]
+    rooms = RoomBatch(min(ROOMS, max(config.check_episodes, episodes)))
+    cases = {"one batch (Learner.successes)":
+             lambda: learner.successes(rooms, missions, truths, episodes, 0),
+             "one mission at a time": lambda: [learner.success(rooms, m, t, episodes, 0)
+                                               for m, t in zip(missions, truths, strict=True)]}
+    times: dict[str, list[float]] = {name: [] for name in cases}
+    rates = {}
+    for _ in range(repeats):
+        for name, case in cases.items():
+            start = time.perf_counter()
+            rates[name] = case()
+            times[name].append(time.perf_counter() - start)
+    print(f"\nreading {len(missions)} missions, {episodes} episodes each, {len(rooms)} "
+          f"rooms, medians of {repeats}\n")
+    print("| reading | wall s | mean success |\n|---|---|---|")
+    for name, walls in times.items():
+        print(f"| {name} | {statistics.median(walls):.2f} | {np.mean(rates[name]):.3f} |")
+    same = rates["one batch (Learner.successes)"] == rates["one mission at a time"]
+    first, second = (statistics.median(w) for w in times.values())
+    print(f"\none at a time / one batch: {second / first:.1f}x; the same rates: {same}")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Room stepping and composed-policy rollout throughput on one core, the batched room engine
 (``RoomBatch``) side by side with minigrid-built rooms.
 
-    .venv/bin/python benchmarks/bench_env.py [--repeats 5] [--steps 100000] [--run DIR]
+    .venv/bin/python benchmarks/bench_env.py [--repeats 5] [--steps 100000] [--run DIR] \
+        [--batch 256]
 
 Prints a Markdown table of median env steps per second (episode resets included: with a
 composed policy episodes last ~5 steps, so drawing rooms counts) and of the time of a
@@ -121,7 +122,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--run", help="a train-values folder: add its learned composed policy")
+    parser.add_argument("--batch", type=int, default=256, help="the large batch's rooms")
     args = parser.parse_args()
+    big = args.batch
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
     torch.set_num_threads(1)
     few = max(1, args.steps // 10)  # for what runs at minigrid's speed
@@ -132,11 +135,11 @@ def main() -> None:
         "PickUpObjEnv 84x84 RGB, 1 env, random actions":
             lambda: single_env(PickUpObjEnv(obs_type="rgb"), few // 4),
     }
-    for n in (1, 32, 256):
+    for n in (1, 32, big):
         cases[f"RoomBatch x{n} symbolic, random actions"] = \
             lambda n=n: random_actions(RoomBatch(n), args.steps if n > 1 else few)
-    cases["RoomBatch x256 84x84 RGB, random actions"] = \
-        lambda: random_actions(RoomBatch(256, obs_type="rgb"), args.steps // 4)
+    cases[f"RoomBatch x{big} 84x84 RGB, random actions"] = \
+        lambda: random_actions(RoomBatch(big, obs_type="rgb"), args.steps // 4)
     values = {"exact": ExactValues()}
     if args.run:
         values["learned"] = values_of(args.run)
@@ -144,11 +147,11 @@ def main() -> None:
         for d in (1, 4):
             cases[f"{name} composed policy, minigrid rooms x32, {d} distractor(s)"] = \
                 lambda v=v, d=d: rollouts(MinigridRooms(32, num_distractors=d), v, few)
-            for n in (32, 256):
+            for n in (32, big):
                 cases[f"{name} composed policy, RoomBatch x{n}, {d} distractor(s)"] = \
                     lambda v=v, d=d, n=n: rollouts(RoomBatch(n, num_distractors=d), v, args.steps)
-            cases[f"{name} composed policy, RoomBatch x256 tasks together, {d} distractor(s)"] = \
-                lambda v=v, d=d: rollouts(RoomBatch(256, num_distractors=d), v, args.steps, True)
+            cases[f"{name} composed policy, RoomBatch x{big} tasks together, {d} distractor(s)"] = \
+                lambda v=v, d=d: rollouts(RoomBatch(big, num_distractors=d), v, args.steps, True)
     timed = {}
     for name, v in values.items():
         timed[f"50-rollout env reward, {name} values, minigrid rooms x50 (ms)"] = \
@@ -171,12 +174,12 @@ def main() -> None:
         print(f"| {name} ({unit}) | {medians[name]:{fmt}} | {min(runs):{fmt}} | "
               f"{max(runs):{fmt}} |", flush=True)
     reference = medians["minigrid BabyAI-PickupDist-v0, 1 env, random actions (reference)"]
-    print(f"\nRoomBatch x256 / minigrid BabyAI: "
-          f"{medians['RoomBatch x256 symbolic, random actions'] / reference:.1f}x")
+    print(f"\nRoomBatch x{big} / minigrid BabyAI: "
+          f"{medians[f'RoomBatch x{big} symbolic, random actions'] / reference:.1f}x")
     for name in values:
         for d in (1, 4):
             old = medians[f"{name} composed policy, minigrid rooms x32, {d} distractor(s)"]
-            for n in ("32", "256", "256 tasks together"):
+            for n in ("32", f"{big}", f"{big} tasks together"):
                 new = medians[f"{name} composed policy, RoomBatch x{n}, {d} distractor(s)"]
                 print(f"{name} composed, {d} distractor(s), RoomBatch x{n} / minigrid rooms x32: "
                       f"{new / old:.1f}x")

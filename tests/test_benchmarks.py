@@ -42,13 +42,14 @@ def test_the_hand_made_mutants_still_apply():
 @pytest.mark.slow
 def test_the_speed_benchmarks_run(tiny_values, tmp_path):
     assert "env steps/s" in script("bench_env.py", "--repeats", "1", "--steps", "300",
-                                   "--run", tiny_values)
+                                   "--batch", "16", "--run", tiny_values)
     assert "| this tree, 8 rooms, tasks together |" in script(
         "bench_evaluate.py", "--run", tiny_values, "--episodes", "2", "--repeats", "1",
         "--rooms", "8")
     assert "| this tree, a 50-rollout env reward |" in script(
         "bench_evaluate.py", "--run", tiny_values, "--reward", "--rewards", "2", "--repeats", "1")
-    assert "fused" in script("bench_baseline.py", "--max-steps", "1100", "--repeats", "1")
+    assert "the same rates: True" in script("bench_baseline.py", "--max-steps", "1100",
+                                            "--repeats", "1", "--read-episodes", "1")
     assert '"same_readings": true' in script("bench_readings.py", "--repeats", "1", "--limit",
                                              "4")
     assert "greedy_translation_s" in script("bench_translator.py", "--seeds", "0", "--settings",

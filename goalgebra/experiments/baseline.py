@@ -236,9 +236,22 @@ class Learner:
     def success(self, rooms: RoomBatch, mission: str, task: str, episodes: int,
                 seed: int) -> float:
         """The greedy policy's success on ``episodes`` rooms of ``task`` read as ``mission``."""
-        m = self.missions.index(mission)
-        results = rooms.run(lambda obs, _: self.act(obs, m), task, episodes, seed)
-        return float(np.mean([e.success for e in results]))
+        return self.successes(rooms, [mission], [task], episodes, seed)[0]
+
+    @torch.no_grad()
+    def successes(self, rooms: RoomBatch, missions: list[str], tasks: list[str], episodes: int,
+                  seed: int) -> list[float]:
+        """``success`` of each mission on its task, every mission's episodes in one batch
+        (``RoomBatch.run_jobs``: episode i of each seeded as ``success`` seeds it), each
+        mission encoded once."""
+        text = self.text(self.net, np.array([self.missions.index(m) for m in missions]))
+
+        def act(obs: np.ndarray, present: np.ndarray, job: np.ndarray) -> np.ndarray:
+            x = torch.as_tensor(obs, device=self.config.device)
+            rows = torch.as_tensor(job, device=text.device)
+            return self.net(x, text.index_select(0, rows)).argmax(-1).cpu().numpy()
+        runs = rooms.run_jobs(act, tasks, episodes, seed)
+        return [float(np.mean([e.success for e in results])) for results in runs]
 
 
 # --- one task, one trial -------------------------------------------------------------------
@@ -301,8 +314,7 @@ def read_all(learner: Learner, rooms: RoomBatch, config: BaselineConfig, seed: i
     for name, (missions, truths) in reading_sets().items():
         episodes = config.read_episodes if name == "zero_shot" else max(1, config.read_episodes
                                                                          // 2)
-        rates = [learner.success(rooms, mission, truth, episodes, seed)
-                 for mission, truth in zip(missions, truths, strict=True)]
+        rates = learner.successes(rooms, list(missions), list(truths), episodes, seed)
         out[name] = [r >= config.solved_successes / 100 for r in rates]
         out[f"{name}_success"] = [round(r, 3) for r in rates]
     return out
