@@ -21,6 +21,7 @@ over new rooms, as a control step with env feedback scores a reading alone): ms 
 from __future__ import annotations
 
 import argparse
+import gc
 import glob
 import json
 import os
@@ -56,6 +57,7 @@ def child(run: str, episodes: int, rooms: int, seed: int, rewards: int = 0) -> N
 
         from goalgebra.values import ComposedPolicy
     values = values_of(run)
+    gc.collect()  # from a settled heap: a full collection after the imports lands anywhere
     if rewards:
         from goalgebra.core.rollout import RoomBatch
         from goalgebra.translators.feedback import env_reward

@@ -2,7 +2,7 @@
 this tree side by side with an older revision.
 
     .venv/bin/python benchmarks/bench_startup.py --repeats 5 --compare 7027ddd \
-        --model runs/translator
+        --model runs/translator --run runs/values-d1-s0
 
 Each command runs as ``python -m goalgebra.cli ...`` with the tree's own package first on the
 path (the older revision checked out in a temporary worktree), alternating trees so that a
@@ -56,12 +56,17 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--compare", metavar="REV", help="an older revision to time beside")
     parser.add_argument("--model", help="a saved translator: time translate with it too")
+    parser.add_argument("--run", help="a train-values run: time follow acting on its values")
     args = parser.parse_args()
     commands = {"parse pickup_red": ["parse", "pickup_red"], "--help": ["--help"],
                 "a refusal (parse 'pickup_red and')": ["parse", "pickup_red and"]}
     if args.model:
         commands["translate"] = ["translate", "--model", os.path.abspath(args.model),
                                  "pick up the red ball"]
+    if args.run:
+        commands["follow, learned values"] = ["follow", "pick up the red ball", "--grammar-parser",
+                                              "--policy", "learned", "--run",
+                                              os.path.abspath(args.run)]
     with trees_to_compare(args.compare) as trees:
         times = {(c, t): [] for c in commands for t in trees}
         for _ in range(args.repeats):

@@ -55,7 +55,8 @@ def test_the_speed_benchmarks_run(tiny_values, tmp_path):
     assert "greedy_translation_s" in script("bench_translator.py", "--seeds", "0", "--settings",
                                             "--out", str(tmp_path / "t.json"))
     assert "MB" in script("translator_checkpoint_size.py")
-    assert "| parse pickup_red |" in script("bench_startup.py", "--repeats", "1")
+    assert "| follow, learned values |" in script("bench_startup.py", "--repeats", "1", "--run",
+                                                 tiny_values)
     assert "| best |" in script("bench_serial_trial.py", "--tasks", "1", "--repeats", "1")
     assert "minigrid rooms x50, fp32 / this tree's RoomBatch fp32" in script("bench_control_step.py", "--steps", "1",
                                                   "--repeats", "1")

@@ -110,7 +110,7 @@ class MinigridDraws:
         return low + (m >> 32)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Layout:
     task: Expr
     goals: tuple[int, ...]  # each object's goal, the target first
@@ -171,7 +171,7 @@ def draw_layout(draws: MinigridDraws, task: str | Expr | None, num_distractors: 
             return Layout(expr, tuple(goals), tuple(cells), (x, y), direction)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Drawn:
     """A layout and the arrays a batch copies in when a room is reset to it."""
 
@@ -281,8 +281,12 @@ class _LockstepDraws:
     """``MinigridDraws.integers`` for many rooms at once, each room reading its own words."""
 
     def __init__(self, seeds: np.ndarray):
-        raw = np.stack([np.random.PCG64(_GivenState(s)).random_raw(_WORDS // 2)
-                        for s in _seed_states(seeds)])
+        # one generator a distinct seed: the jobs of an evaluation share their rooms' seeds
+        distinct, of_room = np.unique(seeds, return_inverse=True)
+        raw = np.empty((len(distinct), _WORDS // 2), dtype=np.uint64)
+        for i, state in enumerate(_seed_states(distinct)):
+            raw[i] = np.random.PCG64(_GivenState(state)).random_raw(_WORDS // 2)
+        raw = raw[of_room]
         self.words = np.stack([raw & _MASK32, raw >> 32], axis=2).reshape(len(seeds), _WORDS)
         self.next = np.zeros(len(seeds), dtype=np.int64)
         self.ran_out = np.zeros(len(seeds), dtype=bool)
@@ -346,23 +350,26 @@ def _draw_together(seeds: list[int], tasks: list[str | Expr | None], num_distrac
     off_centre = np.abs(x - centre) + np.abs(y - centre) > 1  # where an object may lie
     wall, floor = _walls(size)
     draws = _LockstepDraws(np.array(seeds, dtype=np.uint64))
-    exprs, masks = [None] * n, [None] * n
+    # every task as an index into one table: the 18 conjunctions (drawn for a room without a
+    # task), then the distinct tasks given
+    given = list(dict.fromkeys(t for t in tasks if t is not None))
+    parsed = [_task(t) for t in [*CONJUNCTIONS, *given]]
+    index_of = {t: len(CONJUNCTIONS) + i for i, t in enumerate(given)}
+    of_room = np.array([-1 if t is None else index_of[t] for t in tasks], dtype=np.int64)
+    accepts = np.zeros((len(parsed), NUM_GOALS), dtype=np.int64)
+    for i, (_, goals_of_task, _) in enumerate(parsed):
+        accepts[i, :len(goals_of_task)] = goals_of_task
+    accepts_count = np.array([len(p[1]) for p in parsed])
     goals, cells = np.zeros((n, k), dtype=np.int64), np.zeros((n, k), dtype=np.int64)
     agent, direction = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    chosen = np.zeros(n, dtype=np.int64)  # each room's task, a row of ``parsed``
     todo = np.arange(n)  # rooms still to draw (again, after a reachability rejection)
     while len(todo):
         m, every = len(todo), np.arange(len(todo))
-        conj = draws.integers(todo, [1 if tasks[i] is not None else len(CONJUNCTIONS)
-                                     for i in todo.tolist()])
-        accepted = []
-        for i, c in zip(todo.tolist(), conj.tolist(), strict=True):
-            exprs[i], goals_of_task, masks[i] = _task(CONJUNCTIONS[c] if tasks[i] is None
-                                                      else tasks[i])
-            accepted.append(goals_of_task)
-        table = np.zeros((m, NUM_GOALS), dtype=np.int64)
-        for r, goals_of_task in enumerate(accepted):
-            table[r, :len(goals_of_task)] = goals_of_task
-        goals[todo, 0] = table[every, draws.integers(todo, [len(a) for a in accepted])]
+        given_task = of_room[todo]
+        conj = draws.integers(todo, np.where(given_task < 0, len(CONJUNCTIONS), 1))
+        chosen[todo] = task_of = np.where(given_task < 0, conj, given_task)
+        goals[todo, 0] = accepts[task_of, draws.integers(todo, accepts_count[task_of])]
         for j in range(1, k):
             goals[todo, j] = draws.integers(todo, NUM_GOALS)
         taken = np.repeat(np.array(wall)[None], m, axis=0)
@@ -399,13 +406,14 @@ def _draw_together(seeds: list[int], tasks: list[str | Expr | None], num_distrac
     present = np.zeros((n, NUM_GOALS), dtype=bool)
     present[every[:, None], goals] = True
     out = []
-    for i in range(n):
+    for i, (task, g, c, a, d) in enumerate(zip(chosen.tolist(), goals.tolist(), xy, agent_xy,
+                                                direction.tolist(), strict=True)):
         if draws.ran_out[i]:  # drawn alone, from the start
             out.append(_drawn_alone(seeds[i], tasks[i], num_distractors, size))
             continue
-        layout = Layout(exprs[i], tuple(goals[i].tolist()), tuple(map(tuple, xy[i])),
-                        tuple(agent_xy[i]), int(direction[i]))
-        out.append(Drawn(layout, rooms[i], obs[i], present[i], masks[i]))
+        expr, _, mask = parsed[task]
+        layout = Layout(expr, tuple(g), tuple(map(tuple, c)), tuple(a), d)
+        out.append(Drawn(layout, rooms[i], obs[i], present[i], mask))
     return out
 
 

@@ -158,7 +158,7 @@ class Learner:
     names: list[str]
     net: nn.Module
     target: nn.Module
-    optimizer: torch.optim.Optimizer
+    optimizer: torch.optim.Optimizer | None  # None in a run loaded for acting (load_run)
     env_steps: int = 0
     updates: int = 0
     episodes: int = 0

@@ -51,8 +51,6 @@ def values_of(spec: str):
     if spec == "exact":
         return ExactValues()
     run = load_run(spec)
-    for learner in run.learners:  # for acting only: values_at keeps its tables (qnets)
-        learner.net.requires_grad_(False)
     return LearnedValues(run.learners, run.config.device)
 
 
@@ -144,7 +142,10 @@ class Run:
 LEARNER_COUNTERS = ("names", "env_steps", "updates", "episodes", "finished", "last_eval")
 
 
-def new_learners(config: DQNConfig) -> list[Learner]:
+def new_learners(config: DQNConfig, learning: bool = True) -> list[Learner]:
+    """The learners of ``config``, freshly initialised; without ``learning`` (for acting) no
+    optimizers and the nets frozen: building torch's first optimizer imports torch._dynamo
+    (~1.6 s, 116k objects that every full garbage collection walks, ~0.1-0.25 s each)."""
     groups = [[name] for name in config.value_functions] if config.separate_learners \
         else [list(config.value_functions)]
     learners = []
@@ -154,7 +155,10 @@ def new_learners(config: DQNConfig) -> list[Learner]:
                        for _ in range(2))
         target.load_state_dict(net.state_dict())
         target.requires_grad_(False)
-        learners.append(Learner(names, net, target, adam(net.parameters(), config.lr)))
+        if not learning:
+            net.requires_grad_(False)  # values_at then keeps its tables by version (qnets)
+        learners.append(Learner(names, net, target,
+                                adam(net.parameters(), config.lr) if learning else None))
     return learners
 
 
@@ -176,13 +180,15 @@ def restore_experience(exp: Experience, state: dict) -> None:
 
 def load_run(run_dir: str, with_training_state: bool = False) -> Run:
     """A run folder's last checkpoint, every file checked against its manifest and every
-    weight for being finite; CheckpointError (one line) if anything does not fit."""
+    weight for being finite; CheckpointError (one line) if anything does not fit. Without
+    ``with_training_state`` the run is for acting: its learners have no optimizers and
+    frozen nets (``new_learners``)."""
     version = storage.read_version(run_dir, "run")
     meta = version[1]["meta"]
     try:
         config = from_dict(DQNConfig, meta.get("config"), f"{run_dir}'s config")
-        run = Run(config, run_dir, new_learners(config), np.random.default_rng(),
-                  float(meta["wall_s"]))
+        run = Run(config, run_dir, new_learners(config, learning=with_training_state),
+                  np.random.default_rng(), float(meta["wall_s"]))
         run.meta = meta
         _load_weights(run, version, with_training_state)
         if with_training_state:
