@@ -149,35 +149,32 @@ def main() -> None:
             for tree in trees:
                 subprocess.run(["git", "-C", ROOT, "worktree", "remove", "--force", tree],
                                capture_output=True)
+    medians = print_table(results, args.repeats, bool(rewards))
     if rewards:
-        return print_rewards(results, args.repeats)
-    print(f"| case | env steps/s, median of {args.repeats} | min | max | success |")
-    print("|---|---:|---:|---:|---:|")
-    medians = {}
-    for name, runs in results.items():
-        rates = [r["steps_per_s"] for r in runs]
-        medians[name] = statistics.median(rates)
-        success = statistics.mean(r["success"] for r in runs)
-        print(f"| {name} | {medians[name]:,.0f} | {min(rates):,.0f} | {max(rates):,.0f} | "
-              f"{success:.4f} |")
-    if args.compare:
+        first, *older = medians
+        for name in older:
+            print(f"{first} against {name}: {medians[name] / medians[first]:.2f}x faster")
+    elif args.compare:
         first = next(name for name in cases if not name.startswith("this tree"))
         for name, rate in medians.items():
             print(f"{name} / {first}: {rate / medians[first]:.2f}x")
 
 
-def print_rewards(results: dict[str, list[dict]], repeats: int) -> None:
-    print(f"| case | ms a reward, median of {repeats} | min | max | mean reward |")
+def print_table(results: dict[str, list[dict]], repeats: int, rewards: bool) -> dict[str, float]:
+    """The Markdown table of each case's median, min and max (env steps/s, or ms a reward)
+    and its mean outcome; returns the medians."""
+    key, unit, fmt, outcome = ("ms", "ms a reward", ".2f", "reward") if rewards else \
+        ("steps_per_s", "env steps/s", ",.0f", "success")
+    print(f"| case | {unit}, median of {repeats} | min | max | mean {outcome} |")
     print("|---|---:|---:|---:|---:|")
     medians = {}
     for name, runs in results.items():
-        ms = [r["ms"] for r in runs]
-        medians[name] = statistics.median(ms)
-        reward = statistics.mean(r["reward"] for r in runs)
-        print(f"| {name} | {medians[name]:.2f} | {min(ms):.2f} | {max(ms):.2f} | {reward:.4f} |")
-    first, *older = medians
-    for name in older:
-        print(f"{first} against {name}: {medians[name] / medians[first]:.2f}x faster")
+        values = [r[key] for r in runs]
+        medians[name] = statistics.median(values)
+        mean = statistics.mean(r[outcome] for r in runs)
+        print(f"| {name} | {medians[name]:{fmt}} | {min(values):{fmt}} | {max(values):{fmt}} | "
+              f"{mean:.4f} |")
+    return medians
 
 
 if __name__ == "__main__":
