@@ -148,9 +148,9 @@ class SharedQNetwork(nn.Module):
         a border-walled w x h room, the object and goal-kind weights by view cell (rows), the
         goal term by goal. Kept while the weights equal those they were made from: compared
         whole while they learn (a fused optimizer step changes weights without moving their
-        version counter); frozen ones (``requires_grad`` off, as ``values_of`` loads them)
-        change only in place, which moves the counter: the parameters and their counters are
-        compared (0.06 ms less a call at 50 rooms)."""
+        version counter); frozen ones (``requires_grad`` off, as a run loaded for acting has
+        them) change only in place, which moves the counter: the parameters and their counters
+        are compared (0.06 ms less a call at 50 rooms)."""
         first = self.body[0]
         weight, bias = first.weight.detach(), first.bias.detach()
         frozen = not (first.weight.requires_grad or first.bias.requires_grad)
