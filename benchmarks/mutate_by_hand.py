@@ -253,6 +253,11 @@ MUTANTS = [
     ("values_at's tables: learning weights taken as frozen", QNETS,
      "frozen = not (first.weight.requires_grad or first.bias.requires_grad)", "frozen = True",
      T_QNETS),
+    ("baseline: every row of the batched reading acts on the first job's mission",
+     "goalgebra/experiments/baseline.py", "text.index_select(0, rows)",
+     "text.index_select(0, rows * 0)",
+     ["tests/test_baseline.py::test_reading_all_missions_in_one_batch_acts_on_each_rows_own_"
+      "mission"]),
     ("reproduce: the control warm-started from MiniLM alone", REPRODUCE,
      'CONTROL_PRETRAINING if init == "pretrained" else "random"',
      '"minilm" if init == "pretrained" else "random"', T_REPRODUCE),

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -31,6 +32,28 @@ def test_the_tokeniser_takes_a_200_word_mission_and_unknown_words():
     alone = learner.net.encode(*batch_tokens(["pick up the red ball"], "cpu"))[0]
     torch.testing.assert_close(short, alone)
     assert long.shape == short.shape
+
+
+def test_reading_all_missions_in_one_batch_acts_on_each_rows_own_mission():
+    """``Learner.successes`` runs every mission as a job of one batch: each row must act as
+    the single-mission policy (``act``) of its own job's mission does. The oracle is ``act``,
+    one mission at a time, on the same observation; a random net acts differently for some
+    missions, so a row that read another row's mission would show."""
+    from goalgebra.core.algebra import reading_sets
+    from goalgebra.core.rollout import RoomBatch
+
+    torch.manual_seed(0)
+    learner = Learner(BaselineConfig(), PickUpObjEnv().observation_space.shape)
+    missions, truths = (list(x) for x in reading_sets()["zero_shot"])
+    rooms, policies = RoomBatch(8), []
+    run_jobs = rooms.run_jobs
+    rooms.run_jobs = lambda act, *a: policies.append(act) or run_jobs(act, *a)
+    learner.successes(rooms, missions, truths, 1, seed=1)
+    obs = np.repeat(rooms.obs[:1], len(missions), axis=0)
+    job = np.arange(len(missions))[::-1].copy()  # rows in another order than the jobs
+    want = [int(learner.act(obs[:1], learner.missions.index(missions[j]))[0]) for j in job]
+    assert len(set(want)) > 1  # the missions' policies differ on this room
+    assert policies[0](obs, np.repeat(rooms.present[:1], len(job), axis=0), job).tolist() == want
 
 
 EASY = BaselineConfig(trials=1, tasks=1, num_distractors=0, room_size=5, max_steps=8_000,
