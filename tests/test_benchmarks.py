@@ -36,7 +36,7 @@ def test_the_record_readers_run_on_a_reproduce_folder():
 
 
 def test_the_hand_made_mutants_still_apply():
-    assert "all 143 mutants apply" in script("mutate_by_hand.py", "--check")
+    assert "all 145 mutants apply" in script("mutate_by_hand.py", "--check")
 
 
 @pytest.mark.slow

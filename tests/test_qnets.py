@@ -103,8 +103,9 @@ def test_values_of_the_goals_present_match_every_goals_and_so_do_the_actions():
 def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_weights():
     """values_at (the first layer by parts: from a table of wall terms in rooms walled at their
     border, from the egocentric view otherwise) equals forward, the dense pass, for every goal
-    present and every head asked: in drawn rooms, in the same rooms given as their view, in
-    rooms with a wall inside, and after the weights change in place (an update)."""
+    present, for some of them and for some asked twice, every head asked: in drawn rooms, in
+    the same rooms given as their view, in rooms with a wall inside, and after the weights
+    change in place (an update)."""
     from goalgebra.core.algebra import CONJUNCTIONS, VALUE_FUNCTIONS
     from goalgebra.core.rollout import RoomBatch
     from goalgebra.values.dqn import adam
@@ -124,11 +125,15 @@ def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_wei
         x, y = next((x, y) for x in inner for y in inner if walled[i, x, y, 0] == 1)
         walled[i, x, y] = torch.tensor([2, 5, 0])
     heads = [3, 9, 0]
+    present = torch.nonzero(torch.as_tensor(rooms.present), as_tuple=True)
+    some = (present[0][::2], present[1][::2])  # rows not asked: no goal-kind term to them
+    twice = (torch.cat([present[0], present[0][:5]]), torch.cat([present[1], present[1][:5]]))
     for o in (obs, egocentric(obs), walled):
-        rows, goals = torch.nonzero(torch.as_tensor(rooms.present), as_tuple=True)
-        with torch.no_grad():
-            dense = net(o, rows, goals)[:, heads]
-        torch.testing.assert_close(net.values_at(o, rows, goals, heads), dense)
+        for rows, goals in (present, some, twice):
+            with torch.no_grad():
+                dense = net(o, rows, goals)[:, heads]
+            torch.testing.assert_close(net.values_at(o, rows, goals, heads), dense)
+    rows, goals = present
     optimizer = adam(net.parameters(), lr=0.1)  # fused: weights change, versions do not
     for _ in range(2):
         optimizer.zero_grad()

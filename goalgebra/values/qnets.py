@@ -19,7 +19,7 @@ from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
 from torch import nn
 
 from goalgebra.core.algebra import NUM_GOALS, goal_attributes
-from goalgebra.core.env import AGENT_CODE, GOAL_OF_CELL, NUM_ACTIONS
+from goalgebra.core.env import AGENT_CODE, GOAL_OF_CELL, IS_OBJECT_CODE, NUM_ACTIONS
 
 _KIND_OF_CELL = torch.from_numpy(GOAL_OF_CELL)  # [object code, colour code] -> goal, or -1
 GOAL_ATTRIBUTES = torch.tensor(goal_attributes(), dtype=torch.float32)  # [goals, colours + types]
@@ -96,7 +96,10 @@ class SharedQNetwork(nn.Module):
         and the object and goal-kind terms are sums over the few cells that hold an object;
         other rooms (or their ``view``) take the same sums over the egocentric view."""
         first, *middle, last = self.body  # unpacked: a slice of a Sequential builds a new one
-        h = None if isinstance(obs, tuple) else self._first_layer_in_walled_rooms(obs, rows, goals)
+        h = None
+        if not isinstance(obs, tuple) and obs.device.type == "cpu" and \
+                not obs.is_floating_point():
+            h = self._first_layer_in_walled_rooms(obs.numpy(), rows.numpy(), goals.numpy())
         if h is None:
             wall, kind = obs if isinstance(obs, tuple) else egocentric(obs)
             cells = wall[0].numel()
@@ -116,41 +119,45 @@ class SharedQNetwork(nn.Module):
         bias = last.bias.view(self.num_heads, NUM_ACTIONS)[heads].flatten()
         return torch.addmm(bias, h, weight.T).view(len(rows), len(heads), NUM_ACTIONS)
 
-    def _first_layer_in_walled_rooms(self, obs: torch.Tensor, rows: torch.Tensor,
-                                     goals: torch.Tensor) -> torch.Tensor | None:
-        """The first layer's pre-activations ``[R, hidden]`` from the agent's state and the
-        cells that hold objects, or None when a room has walls other than its border (or an
-        object outside the view): values_at 1.35x faster for 256 rooms than by the view
-        (4.7 vs 6.3 ms, one core, 2026-12-21)."""
+    def _first_layer_in_walled_rooms(self, obs: np.ndarray, rows: np.ndarray, goals: np.ndarray
+                                     ) -> torch.Tensor | None:
+        """The first layer's pre-activations ``[R, hidden]`` (on the CPU) from the agent's
+        state and the cells that hold objects, or None when a room has walls other than its
+        border (or an object outside the view). The indexing in numpy, the sums by torch's
+        index_add_ (the same order of additions as the view's): 2x faster than all in torch
+        at 50 rooms (125 vs 250 us, one core, 2026-12-24), whose indexing costs ~10 us an op."""
         b, w, h, _ = obs.shape
-        flat = obs.reshape(b, w * h, 3).long()
+        flat = obs.reshape(b, w * h, 3)
         codes = flat[..., 0]
-        if not torch.equal(codes == OBJECT_TO_IDX["wall"], _border(w, h).to(obs.device)
-                           .expand(b, -1)):
+        if ((codes == OBJECT_TO_IDX["wall"]) != _border(w, h)).any():
             return None
-        agent = torch.argmax((codes == AGENT_CODE).int(), dim=1)
-        state = agent * 4 + flat[torch.arange(b, device=obs.device), agent, 2]
-        kind = _KIND_OF_CELL.to(obs.device)[codes, flat[..., 1]]  # [B, cells]
-        position = _view_position(w, h).to(obs.device)[state]  # [B, cells]: where in the view
+        agent = np.argmax(codes == AGENT_CODE, axis=1)
+        state = agent * 4 + flat[np.arange(b), agent, 2]
+        r, c = np.nonzero(IS_OBJECT_CODE[codes])  # each room's objects, room by room
+        at = _view_position(w, h)[state[r], c]  # where in its room's view
+        if (at < 0).any():
+            return None
         wall_term, w_object, w_kind, goal_term = self._acting_tables(w, h)
-        r, c = torch.nonzero(kind >= 0, as_tuple=True)
-        at = position[r, c]
-        if bool((at < 0).any()):
+        room = torch.from_numpy(wall_term.take(state, axis=0))
+        room.index_add_(0, torch.from_numpy(r), torch.from_numpy(w_object.take(at, axis=0)))
+        first = room.numpy().take(rows, axis=0) + goal_term.take(goals, axis=0)
+        row_of = np.full((b, NUM_GOALS), -1)  # (room, goal) -> its row, -1 if not asked
+        row_of[rows, goals] = np.arange(len(rows))
+        if (row_of >= 0).sum() < len(rows):  # a (room, goal) asked twice
             return None
-        # index_select: ~3x faster than indexing with a tensor on a CPU
-        room = wall_term.index_select(0, state).index_add_(0, r, w_object.index_select(0, at))
-        first = room.index_select(0, rows) + goal_term.index_select(0, goals)
-        r, c = torch.nonzero(kind[rows] == goals[:, None], as_tuple=True)
-        return first.index_add_(0, r, w_kind.index_select(0, position[rows[r], c]))
+        row = row_of[r, GOAL_OF_CELL[codes[r, c], flat[r, c, 1]]]  # each object's own goal
+        mine = row >= 0
+        kind_terms = torch.from_numpy(w_kind.take(at[mine], axis=0))
+        return torch.from_numpy(first).index_add_(0, torch.from_numpy(row[mine]), kind_terms)
 
-    def _acting_tables(self, w: int, h: int) -> tuple[torch.Tensor, ...]:
-        """The first layer split for ``values_at``: bias plus wall term for each agent state of
-        a border-walled w x h room, the object and goal-kind weights by view cell (rows), the
-        goal term by goal. Kept while the weights equal those they were made from: compared
-        whole while they learn (a fused optimizer step changes weights without moving their
-        version counter); frozen ones (``requires_grad`` off, as a run loaded for acting has
-        them) change only in place, which moves the counter: the parameters and their counters
-        are compared (0.06 ms less a call at 50 rooms)."""
+    def _acting_tables(self, w: int, h: int) -> tuple[np.ndarray, ...]:
+        """The first layer split for ``values_at``, as numpy arrays: bias plus wall term for
+        each agent state of a border-walled w x h room, the object and goal-kind weights by
+        view cell (rows), the goal term by goal. Kept while the weights equal those they were
+        made from: compared whole while they learn (a fused optimizer step changes weights
+        without moving their version counter); frozen ones (``requires_grad`` off, as a run
+        loaded for acting has them) change only in place, which moves the counter: the
+        parameters and their counters are compared (0.06 ms less a call at 50 rooms)."""
         first = self.body[0]
         weight, bias = first.weight.detach(), first.bias.detach()
         frozen = not (first.weight.requires_grad or first.bias.requires_grad)
@@ -166,28 +173,28 @@ class SharedQNetwork(nn.Module):
         cells = (2 * w - 3) ** 2
         w_wall, w_object, w_kind, w_goal = weight.split(
             [cells, cells, cells, GOAL_ATTRIBUTES.shape[1]], dim=1)
-        walls = torch.cat([_border(w, h), torch.tensor([True])])[_view_cells(w, h)]
-        wall_term = torch.addmm(bias, walls.float().to(w_wall.device), w_wall.T)
-        self._tables = ((w, h), weight.clone(), bias.clone(), wall_term,
-                        w_object.T.contiguous(), w_kind.T.contiguous(),
-                        GOAL_ATTRIBUTES.to(w_goal.device) @ w_goal.T, mark)
+        walls = np.append(_border(w, h), True)[_view_cells(w, h).numpy()]
+        wall_term = torch.addmm(bias, torch.from_numpy(walls).float(), w_wall.T)
+        self._tables = ((w, h), weight.clone(), bias.clone(), wall_term.numpy(),
+                        w_object.T.contiguous().numpy(), w_kind.T.contiguous().numpy(),
+                        (GOAL_ATTRIBUTES @ w_goal.T).numpy(), mark)
         return self._tables[3:7]
 
 
 @lru_cache(maxsize=8)
-def _border(w: int, h: int) -> torch.Tensor:
+def _border(w: int, h: int) -> np.ndarray:
     """Whether each cell (x * h + y) of a w x h room lies on its border, ``bool [w * h]``."""
-    x, y = torch.meshgrid(torch.arange(w), torch.arange(h), indexing="ij")
+    x, y = np.meshgrid(np.arange(w), np.arange(h), indexing="ij")
     return ((x == 0) | (x == w - 1) | (y == 0) | (y == h - 1)).flatten()
 
 
 @lru_cache(maxsize=8)
-def _view_position(w: int, h: int) -> torch.Tensor:
+def _view_position(w: int, h: int) -> np.ndarray:
     """For each agent state (as ``_view_cells``) and room cell: the cell's place in the
     egocentric view, -1 where the view does not hold it, ``[w * h * 4, w * h]``."""
-    cells = _view_cells(w, h)
-    position = torch.full((len(cells), w * h + 1), -1, dtype=torch.long)
-    position.scatter_(1, cells, torch.arange(cells.shape[1]).expand_as(cells).contiguous())
+    cells = _view_cells(w, h).numpy()
+    position = np.full((len(cells), w * h + 1), -1)
+    np.put_along_axis(position, cells, np.arange(cells.shape[1])[None], axis=1)
     return position[:, :w * h]
 
 
@@ -215,10 +222,17 @@ def goal_q(net: nn.Module, obs: torch.Tensor, present: torch.Tensor | None = Non
         q = net(obs, rows, goals).view(b, NUM_GOALS, net.num_heads, NUM_ACTIONS)
         return q if heads is None else q[:, :, heads]
     heads = list(range(net.num_heads)) if heads is None else heads
+    def at(rows: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        return net.values_at(obs, rows, goals, heads) if hasattr(net, "values_at") \
+            else net(obs, rows, goals)[:, heads]
+    if present.device.type == "cpu":  # numpy's indexing: a few us an op, torch's ~10
+        rows, goals = np.nonzero(present.numpy())
+        q = np.zeros((b, NUM_GOALS, len(heads), NUM_ACTIONS), dtype=np.float32)
+        q[rows, goals] = at(torch.from_numpy(rows), torch.from_numpy(goals)).numpy()
+        return torch.from_numpy(q)
     rows, goals = torch.nonzero(present, as_tuple=True)
     q = torch.zeros(b, NUM_GOALS, len(heads), NUM_ACTIONS, device=obs.device)
-    q[rows, goals] = net.values_at(obs, rows, goals, heads) if hasattr(net, "values_at") \
-        else net(obs, rows, goals)[:, heads]
+    q[rows, goals] = at(rows, goals)
     return q
 
 
