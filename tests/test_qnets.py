@@ -142,6 +142,10 @@ def test_values_at_equal_the_dense_pass_in_every_kind_of_room_and_follow_the_wei
         with torch.no_grad():
             dense = net(obs, rows, goals)[:, heads]
         torch.testing.assert_close(net.values_at(obs, rows, goals, heads), dense)
+    with torch.no_grad():  # the weight alone changes, the bias stays
+        net.body[0].weight.mul_(0.5)
+        dense = net(obs, rows, goals)[:, heads]
+    torch.testing.assert_close(net.values_at(obs, rows, goals, heads), dense)
     net.requires_grad_(False)  # frozen, as values_of loads a run: changed only in place
     for change in (lambda w: w.mul_(0.5), lambda w: w.copy_(torch.randn_like(w))):
         with torch.no_grad():
