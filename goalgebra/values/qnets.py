@@ -91,10 +91,11 @@ class SharedQNetwork(nn.Module):
     def values_at(self, obs, rows: torch.Tensor, goals: torch.Tensor, heads: list[int]
                   ) -> torch.Tensor:
         """``forward(obs, rows, goals)[:, heads]``, for acting: the first layer by parts and
-        the last for ``heads`` alone. In a room walled only at its border (PickUpObj's) the
-        wall term depends on the agent's cell and direction alone and is read from a table,
-        and the object and goal-kind terms are sums over the few cells that hold an object;
-        other rooms (or their ``view``) take the same sums over the egocentric view."""
+        the last for ``heads`` alone. On the CPU, in a room walled only at its border
+        (PickUpObj's), the wall term depends on the agent's cell and direction alone and is read
+        from a table, and the object and goal-kind terms are sums over the few cells that hold
+        an object; other rooms, their ``view`` and other devices take the same sums over the
+        egocentric view (a few large operations, not many small ones)."""
         first, *middle, last = self.body  # unpacked: a slice of a Sequential builds a new one
         h = None
         if not isinstance(obs, tuple) and obs.device.type == "cpu" and \
@@ -228,7 +229,7 @@ def goal_q(net: nn.Module, obs: torch.Tensor, present: torch.Tensor | None = Non
     if present.device.type == "cpu":  # numpy's indexing: a few us an op, torch's ~10
         rows, goals = np.nonzero(present.numpy())
         q = np.zeros((b, NUM_GOALS, len(heads), NUM_ACTIONS), dtype=np.float32)
-        q[rows, goals] = at(torch.from_numpy(rows), torch.from_numpy(goals)).numpy()
+        q[rows, goals] = at(torch.from_numpy(rows), torch.from_numpy(goals)).detach().numpy()
         return torch.from_numpy(q)
     rows, goals = torch.nonzero(present, as_tuple=True)
     q = torch.zeros(b, NUM_GOALS, len(heads), NUM_ACTIONS, device=obs.device)
