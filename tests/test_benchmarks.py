@@ -48,6 +48,9 @@ def test_the_speed_benchmarks_run(tiny_values, tmp_path):
         "--rooms", "8")
     assert "| this tree, a 50-rollout env reward |" in script(
         "bench_evaluate.py", "--run", tiny_values, "--reward", "--rewards", "2", "--repeats", "1")
+    assert "| - - its first layer |" in script(
+        "bench_evaluate.py", "--run", tiny_values, "--reward", "--stages", "--rewards", "2",
+        "--repeats", "1")
     assert "the same rates: True" in script("bench_baseline.py", "--max-steps", "1100",
                                             "--repeats", "1", "--read-episodes", "1")
     assert '"same_readings": true' in script("bench_readings.py", "--repeats", "1", "--limit",
